@@ -1,0 +1,44 @@
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "clutch_ros"
+node_executables = ["plant", "controller", "reference", "recorder"]
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    description="Dry-clutch launch control bench for automated manual transmissions on ROS 2",
+    long_description=open("README.md", encoding="utf-8").read(),
+    long_description_content_type="text/markdown",
+    license="Apache-2.0",
+    python_requires=">=3.10",
+    packages=find_packages(include=[package_name, package_name + ".*"]),
+    package_data={package_name: ["py.typed", "data/*"]},
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/config", glob("config/*")),
+        ("share/" + package_name + "/launch", glob("launch/*.py")),
+        # 'ros2 run clutch_ros plant' finds these in lib/clutch_ros, for colcon and pip alike.
+        ("lib/" + package_name, ["scripts/" + name for name in node_executables]),
+    ],
+    install_requires=[
+        "numpy>=1.24",
+        "scipy>=1.10",
+        "pyyaml>=6",
+        "matplotlib>=3.6",
+        "tqdm>=4.60",
+        "mcap>=1.1",
+        "mcap-ros2-support>=0.5",
+        "highspy>=1.7",
+        "daqp>=0.5",
+    ],
+    extras_require={
+        "ros": ["ros-jazzy-rclpy", "ros-jazzy-common-interfaces", "ros-jazzy-rmw-fastrtps-cpp"],
+        "synthesis": ["cvxpy>=1.4", "clarabel>=0.7"],
+        "test": ["pytest>=7", "rosbags>=0.9"],
+    },
+    zip_safe=False,
+    entry_points={"console_scripts": ["clutch_ros = clutch_ros.cli:main"]},
+)
