@@ -290,3 +290,23 @@ class DrivelineParams(ParamsBase):
                 w = (engine_speed - xs[k - 1]) / (xs[k] - xs[k - 1])
                 return self.engine_torque_max * (fs[k - 1] + w * (fs[k] - fs[k - 1]))
         return self.engine_torque_max * fs[-1]
+
+
+@dataclasses.dataclass(frozen=True)
+class PlantNodeParams(ParamsBase):
+    """How the plant node runs: clocking, fail-safe and start-up."""
+
+    node_name: ClassVar[str] = "plant"
+
+    mode: str = spec("realtime", "realtime: wall-clock 100 Hz loop holding the latest command; "
+                     "lockstep: advance one sample when the command for the current sample arrives",
+                     choices=("realtime", "lockstep"), read_only=True)
+    command_timeout: float = spec(0.05, "time without a valid command after which the fail-safe opens the clutch "
+                                  "(wall clock, in both modes)", unit="s", lo=0.001, hi=10.0)
+    duration: float = spec(0.0, "simulated time after which the plant stops and the node exits; 0 runs until stopped",
+                           unit="s", lo=0.0, hi=86400.0)
+    open_loop: bool = spec(False, "drive the plant with the built-in open-loop launch profile instead of /clutch/command")
+    wait_for_subscribers: int = spec(1, "subscribers of /driveline/joint_states to wait for before the first sample",
+                                     lo=0, hi=100)
+    start_timeout: float = spec(60.0, "longest wait for subscribers and the controller before giving up",
+                                unit="s", lo=0.0, hi=3600.0)

@@ -1,0 +1,147 @@
+"""Controller node: answers each driveline state with a stamped clutch and engine command."""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections import OrderedDict
+from collections.abc import Sequence
+from typing import Any
+
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from ..control.base import Controller, UnknownStrategyError, make_controller
+from ..control.supervisor import ControllerParams, Supervisor
+from ..params import DrivelineParams, ParameterError
+from ..signals import Measurement, ReferenceSample
+from . import messages
+from .ros_params import ParameterSet
+from .runner import StartupError, run_node
+
+MAX_PENDING = 200
+
+
+class ControllerNode(Node):
+    """Runs the selected strategy behind the Supervisor; ``strategy`` can be switched live."""
+
+    def __init__(self) -> None:
+        super().__init__("controller")
+        self.physics = ParameterSet(self, DrivelineParams)
+        self.settings = ParameterSet(self, ControllerParams, check=self._check, on_change=self._changed)
+        self._candidate: Controller | None = None
+        try:
+            controller = self._build(self.settings.values)
+        except (UnknownStrategyError, ParameterError, OSError, ValueError) as exc:
+            raise StartupError(f"strategy {self.settings.values.strategy!r} cannot start: {exc}") from exc
+        self.supervisor = Supervisor(controller, self.physics.values, self.settings.values)
+        self.strategy = self.settings.values.strategy
+        self.switches = 0
+        self.rejected = 0
+        self.answered_ns = -1
+        self.launch = 0
+        self.references: OrderedDict[int, ReferenceSample] = OrderedDict()
+        self.pending: OrderedDict[int, Measurement] = OrderedDict()
+        self.pub_command = self.create_publisher(JointState, "/clutch/command", messages.DATA_QOS)
+        self.pub_status = self.create_publisher(messages.DiagnosticArray, "/controller/status", messages.DATA_QOS)
+        self.create_subscription(JointState, "/driveline/joint_states", self._on_state, messages.DATA_QOS)
+        self.create_subscription(JointState, "/driveline/reference", self._on_reference, messages.DATA_QOS)
+        self.create_subscription(messages.DiagnosticArray, "/driveline/status", self._on_plant_status,
+                                 messages.DATA_QOS)
+        self.get_logger().info(f"strategy {self.strategy!r}")
+
+    # -- strategy switching ----------------------------------------------------------
+    def _build(self, values: ControllerParams, strategy: str | None = None) -> Controller:
+        name = strategy or values.strategy
+        options: dict[str, Any] = {}
+        if name.startswith("pwlq") and values.pwlq_gains_file:
+            options["gains_file"] = values.pwlq_gains_file
+        if name in ("empc",) and values.empc_file:
+            options["partition_file"] = values.empc_file
+        return make_controller(name, self.physics.values, options)
+
+    def _check(self, values: ControllerParams, changed: set[str]) -> None:
+        """Build the new controller while validating, so a failure becomes the refusal's reason."""
+        self._candidate = None
+        if changed & {"strategy", "pwlq_gains_file", "empc_file"}:
+            try:
+                self._candidate = self._build(values)
+            except UnknownStrategyError:
+                raise
+            except (OSError, ValueError) as exc:
+                raise ValueError(f"strategy {values.strategy!r} cannot start, keeping {self.strategy!r}: {exc}") from exc
+
+    def _changed(self, values: ControllerParams, changed: set[str]) -> None:
+        self.supervisor.params = values
+        if self._candidate is not None:
+            previous = self.strategy
+            self.supervisor.switch(self._candidate)
+            self._candidate = None
+            self.strategy = values.strategy
+            self.switches += 1
+            self.get_logger().info(f"strategy switched from {previous!r} to {self.strategy!r} "
+                                   f"at t = {max(self.answered_ns, 0) * 1e-9:.2f} s")
+
+    # -- data ------------------------------------------------------------------------------
+    def _on_plant_status(self, msg: messages.DiagnosticArray) -> None:
+        for status in msg.status:
+            if status.name != "plant":
+                continue
+            launch = next((kv.value for kv in status.values if kv.key == "launch"), "0")
+            if launch.isdigit() and int(launch) != self.launch:
+                self.launch = int(launch)
+                self.supervisor.reset()
+
+    def _on_reference(self, msg: JointState) -> None:
+        ref, reason = messages.reference(msg)
+        if ref is None:
+            self._reject(reason)
+            return
+        self.references[ref.stamp_ns] = ref
+        while len(self.references) > MAX_PENDING:
+            self.references.popitem(last=False)
+        if ref.stamp_ns in self.pending:
+            self._answer(self.pending.pop(ref.stamp_ns), ref)
+
+    def _on_state(self, msg: JointState) -> None:
+        y, reason = messages.measurement(msg)
+        if y is None:
+            self._reject(reason)
+            return
+        if y.stamp_ns <= self.answered_ns:
+            return  # a sample offered again, or out of order: each stamp is answered once
+        ref = self.references.get(y.stamp_ns)
+        if ref is None:
+            self.pending[y.stamp_ns] = y
+            while len(self.pending) > MAX_PENDING:
+                self.pending.popitem(last=False)
+            return
+        self._answer(y, ref)
+
+    def _reject(self, reason: str) -> None:
+        self.rejected += 1
+        self.get_logger().warning(f"rejected input: {reason} ({self.rejected} so far)", throttle_duration_sec=1.0)
+
+    def _answer(self, y: Measurement, ref: ReferenceSample) -> None:
+        if y.stamp_ns <= self.answered_ns:
+            return
+        start = time.perf_counter_ns()
+        out = self.supervisor.step(y, ref)
+        compute_us = (time.perf_counter_ns() - start) * 1e-3
+        self.pub_command.publish(messages.command_msg(out.command, y.stamp_ns))
+        self.answered_ns = y.stamp_ns
+        for stamp in [s for s in self.pending if s <= y.stamp_ns]:
+            del self.pending[stamp]
+        self.pub_status.publish(messages.status_msg(y.stamp_ns, "controller", {
+            "strategy": self.strategy, "mode": out.mode, "region": out.region, "compute_time_us": compute_us,
+            "infeasible": out.infeasible, "fallback": out.fallback, "locked": self.supervisor.locked,
+            "blending": self.supervisor.blending, "switches": self.switches, "rejected_inputs": self.rejected,
+        }, level=1 if out.infeasible or out.fallback else 0))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run_node(ControllerNode, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

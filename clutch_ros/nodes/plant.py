@@ -1,0 +1,204 @@
+"""Driveline plant node: publishes the state at 100 Hz and applies /clutch/command."""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Sequence
+
+import rclpy
+from geometry_msgs.msg import AccelStamped, TwistStamped
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from ..driveline import Driveline, open_loop_profile
+from ..failsafe import CommandGuard
+from ..params import DrivelineParams, PlantNodeParams
+from . import messages
+from .ros_params import ParameterSet
+from .runner import run_node
+
+
+class PlantNode(Node):
+    """Hybrid driveline plant; real-time or lock-step clocked, with a command fail-safe."""
+
+    def __init__(self) -> None:
+        super().__init__("plant")
+        self.physics = ParameterSet(self, DrivelineParams, on_change=self._physics_changed)
+        self.settings = ParameterSet(self, PlantNodeParams, on_change=self._settings_changed)
+        self.dt_ns = round(self.physics.values.sample_time * 1e9)
+        self.guard = CommandGuard(round(self.settings.values.command_timeout * 1e9))
+        self.pub_state = self.create_publisher(JointState, "/driveline/joint_states", messages.DATA_QOS)
+        self.pub_clock = self.create_publisher(Clock, "/clock", messages.DATA_QOS)
+        self.pub_twist = self.create_publisher(TwistStamped, "/vehicle/twist", messages.DATA_QOS)
+        self.pub_accel = self.create_publisher(AccelStamped, "/vehicle/accel", messages.DATA_QOS)
+        self.pub_status = self.create_publisher(messages.DiagnosticArray, "/driveline/status", messages.DATA_QOS)
+        self.create_subscription(JointState, "/clutch/command", self._on_command, messages.DATA_QOS)
+        self.create_service(Trigger, "~/reset", self._on_reset)
+        self.launch = 0
+        self.offset_ns = 0
+        self.missed_deadlines = 0
+        self.deadline_error_us = 0.0
+        self.plant = Driveline(self.physics.values)
+        self.sample = self.plant.reset()
+
+    @property
+    def stamp_ns(self) -> int:
+        return self.offset_ns + self.plant.stamp_ns
+
+    # -- callbacks -----------------------------------------------------------------
+    def _on_command(self, msg: JointState) -> None:
+        reason = self.guard.offer(msg.name, msg.effort, messages.stamp_ns(msg.header.stamp), time.monotonic_ns(),
+                                  newest_ns=self.stamp_ns)
+        if reason:
+            self.get_logger().warning(f"rejected command: {reason} ({self.guard.rejected_total} so far)",
+                                      throttle_duration_sec=1.0)
+
+    def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        self.offset_ns = self.stamp_ns + self.dt_ns
+        self.plant = Driveline(self.physics.values)
+        self.sample = self.plant.reset()
+        self.guard.reset()
+        self.launch += 1
+        self.get_logger().info(f"launch {self.launch} starts at t = {self.stamp_ns * 1e-9:.2f} s")
+        self.publish()
+        response.success, response.message = True, f"launch {self.launch} started"
+        return response
+
+    def _physics_changed(self, values: DrivelineParams, changed: set[str]) -> None:
+        self.get_logger().info(f"{', '.join(sorted(changed))} changed; takes effect at the next ~/reset")
+
+    def _settings_changed(self, values: PlantNodeParams, changed: set[str]) -> None:
+        self.guard.timeout_ns = round(values.command_timeout * 1e9)
+
+    # -- one sample ------------------------------------------------------------------
+    def publish(self) -> None:
+        s, stamp = self.sample, self.stamp_ns
+        header_stamp = messages.time_msg(stamp)
+        self.pub_clock.publish(Clock(clock=header_stamp))
+        self.pub_state.publish(messages.joint_state(s, stamp))
+        twist = TwistStamped()
+        twist.header.stamp, twist.header.frame_id = header_stamp, "base_link"
+        twist.twist.linear.x = s.vehicle_speed
+        self.pub_twist.publish(twist)
+        accel = AccelStamped()
+        accel.header.stamp, accel.header.frame_id = header_stamp, "base_link"
+        accel.accel.linear.x = s.vehicle_accel
+        self.pub_accel.publish(accel)
+        guard = self.guard
+        self.pub_status.publish(messages.status_msg(stamp, "plant", {
+            "mode": "stick" if s.locked else "slip", "stalled": s.stalled, "failsafe": guard.failsafe,
+            "failsafe_events": guard.failsafe_events, "rejected_commands": guard.rejected_total,
+            "clutch_capacity": s.clutch_capacity, "clutch_demand": s.clutch_demand, "launch": self.launch,
+            "missed_deadlines": self.missed_deadlines, "deadline_error_us": self.deadline_error_us,
+        }, level=1 if guard.failsafe or s.stalled else 0,
+            message="fail-safe: clutch opening" if guard.failsafe else ("engine stalled" if s.stalled else "")))
+
+    def advance(self, now_ns: int) -> None:
+        if self.settings.values.open_loop:
+            command = open_loop_profile(self.plant.stamp_ns * 1e-9)
+        else:
+            was_failsafe = self.guard.failsafe
+            command = self.guard.command(now_ns)
+            if self.guard.failsafe and not was_failsafe:
+                self.get_logger().error(f"no valid command for {self.settings.values.command_timeout * 1e3:.0f} ms "
+                                        f"at t = {self.stamp_ns * 1e-9:.2f} s: fail-safe opens the clutch")
+            elif was_failsafe and not self.guard.failsafe:
+                self.get_logger().info(f"valid commands again at t = {self.stamp_ns * 1e-9:.2f} s")
+        self.sample = self.plant.step(command)
+
+    def finished(self) -> bool:
+        duration = self.settings.values.duration
+        return duration > 0 and self.plant.stamp_ns >= round(duration * 1e9)
+
+
+def wait_for_peers(node: PlantNode, executor: SingleThreadedExecutor) -> bool:
+    """Spin until the subscribers and (unless open loop) a command publisher are there."""
+    settings = node.settings.values
+    deadline = time.monotonic() + settings.start_timeout
+    while time.monotonic() < deadline:
+        ready = node.count_subscribers("/driveline/joint_states") >= settings.wait_for_subscribers
+        if not settings.open_loop:
+            ready = ready and node.count_publishers("/clutch/command") >= 1
+        if ready:
+            return True
+        executor.spin_once(timeout_sec=0.05)
+    return False
+
+
+def run_lockstep(node: PlantNode, executor: SingleThreadedExecutor) -> None:
+    """Advance one sample each time the command stamped for the current sample has arrived."""
+    started = node.settings.values.open_loop
+    while rclpy.ok() and not node.finished():
+        node.publish()
+        if not node.settings.values.open_loop:
+            published = time.monotonic_ns()
+            while node.guard.latest_stamp_ns != node.stamp_ns:
+                waited = time.monotonic_ns() - published
+                if waited > node.guard.timeout_ns:
+                    break
+                executor.spin_once(timeout_sec=(node.guard.timeout_ns - waited) * 1e-9)
+            if node.guard.latest_stamp_ns != node.stamp_ns and not started:
+                continue  # nothing has answered yet: offer the first sample again
+            started = True
+            # Either the command for this very sample arrived, or a whole time-out
+            # has passed since the last one and the guard reports it stale.
+            node.advance(time.monotonic_ns())
+        else:
+            executor.spin_once(timeout_sec=0.0)
+            node.advance(time.monotonic_ns())
+    node.publish()
+
+
+def run_realtime(node: PlantNode, executor: SingleThreadedExecutor) -> None:
+    """A 100 Hz loop against absolute deadlines, holding the latest command between samples."""
+    dt = node.dt_ns
+    deadline = time.monotonic_ns()
+    node.guard.received_at_ns = deadline  # the time-out counts from the first sample
+    while rclpy.ok() and not node.finished():
+        node.publish()
+        deadline += dt
+        while True:
+            remaining = deadline - time.monotonic_ns()
+            if remaining <= 300_000:
+                break
+            executor.spin_once(timeout_sec=(remaining - 300_000) * 1e-9)
+        while time.monotonic_ns() < deadline:
+            pass
+        lateness = time.monotonic_ns() - deadline
+        node.deadline_error_us = lateness * 1e-3
+        if lateness > dt:
+            node.missed_deadlines += 1
+            deadline += (lateness // dt) * dt
+        node.advance(time.monotonic_ns())
+    node.publish()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run_node(PlantNode, argv, body=_body)
+
+
+def _body(node: PlantNode, executor: SingleThreadedExecutor) -> int:
+    if not wait_for_peers(node, executor):
+        node.get_logger().error("gave up waiting for the controller and subscribers "
+                                f"after {node.settings.values.start_timeout:.0f} s")
+        return 1
+    time.sleep(0.3)  # let both sides of every new match settle
+    if node.settings.values.mode == "lockstep":
+        run_lockstep(node, executor)
+    else:
+        run_realtime(node, executor)
+    node.get_logger().info(f"finished at t = {node.stamp_ns * 1e-9:.2f} s; "
+                           f"{node.guard.rejected_total} rejected commands, "
+                           f"{node.guard.failsafe_events} fail-safe events")
+    end = time.monotonic() + 0.5
+    while time.monotonic() < end:  # deliver what is still queued
+        executor.spin_once(timeout_sec=0.05)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,81 @@
+"""Reference node: publishes the drive-shaft torque reference r(t) on the plant's clock."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from collections.abc import Sequence
+
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+
+from ..params import DrivelineParams
+from ..reference import ReferenceGenerator, ReferenceParams
+from . import messages
+from .ros_params import ParameterSet
+from .runner import run_node
+
+
+class ReferenceNode(Node):
+    """On each /clock sample t_k, publishes the reference for t_k and, one sample ahead, for t_k+1."""
+
+    def __init__(self) -> None:
+        super().__init__("reference")
+        self.physics = ParameterSet(self, DrivelineParams, on_change=lambda *_: self._rebuild())
+        self.settings = ParameterSet(self, ReferenceParams, on_change=lambda *_: self._rebuild())
+        self.dt_ns = round(self.physics.values.sample_time * 1e9)
+        self.pedal: float | None = None
+        self.rejected = 0
+        self.launch = 0
+        self.origin_ns = 0
+        self.last_ns: int | None = None
+        self._rebuild()
+        self.pub = self.create_publisher(JointState, "/driveline/reference", messages.DATA_QOS)
+        self.create_subscription(Clock, "/clock", self._on_clock, messages.DATA_QOS)
+        self.create_subscription(Float64, "/driver/pedal", self._on_pedal, messages.DATA_QOS)
+        self.create_subscription(messages.DiagnosticArray, "/driveline/status", self._on_status, messages.DATA_QOS)
+
+    def _rebuild(self) -> None:
+        self.generator = ReferenceGenerator(self.settings.values, self.physics.values)
+        self.generator.reset()
+
+    def _on_pedal(self, msg: Float64) -> None:
+        if not math.isfinite(msg.data) or not 0.0 <= msg.data <= 1.0:
+            self.rejected += 1
+            self.get_logger().warning(f"rejected pedal value {msg.data!r}: must be in [0, 1]",
+                                      throttle_duration_sec=1.0)
+            return
+        self.pedal = float(msg.data)
+
+    def _on_status(self, msg: messages.DiagnosticArray) -> None:
+        for status in msg.status:
+            values = {kv.key: kv.value for kv in status.values}
+            if status.name == "plant" and values.get("launch", "0").isdigit() and int(values["launch"]) != self.launch:
+                # A new launch restarts the profile at the plant's current time.
+                self.launch = int(values["launch"])
+                self.origin_ns = messages.stamp_ns(msg.header.stamp)
+                self.last_ns = self.origin_ns - 1
+                self.generator.reset()
+
+    def _on_clock(self, msg: Clock) -> None:
+        now = messages.stamp_ns(msg.clock)
+        if self.last_ns is not None and now + self.dt_ns <= self.last_ns - self.dt_ns:
+            self.get_logger().warning("clock went backwards: restarting the reference")
+            self.origin_ns, self.last_ns = now, None
+            self.generator.reset()
+        for stamp in (now, now + self.dt_ns):
+            if self.last_ns is None or stamp > self.last_ns:
+                ref = self.generator.sample(stamp - self.origin_ns, pedal=self.pedal)
+                self.pub.publish(messages.reference_msg(dataclasses.replace(ref, stamp_ns=stamp)))
+                self.last_ns = stamp
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run_node(ReferenceNode, argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
