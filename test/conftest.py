@@ -1,0 +1,130 @@
+"""Shared fixtures: an isolated ROS environment per test session and node processes ended by pid."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+import pytest
+
+SHM = Path("/dev/shm")
+
+
+def _shm_in_use() -> set[str]:
+    """Shared-memory files some live process still maps or holds open."""
+    used: set[str] = set()
+    for proc in Path("/proc").glob("[0-9]*"):
+        try:
+            for line in (proc / "maps").read_text().splitlines():
+                if "/dev/shm/" in line:
+                    used.add(line.split("/dev/shm/", 1)[1].split()[0])
+            for fd in (proc / "fd").iterdir():
+                target = os.readlink(fd)
+                if target.startswith("/dev/shm/"):
+                    used.add(target[len("/dev/shm/"):])
+        except OSError:
+            continue
+    return used
+
+
+@pytest.fixture(scope="session", autouse=True)
+def ros_isolation() -> Iterator[None]:
+    """A private DDS domain, localhost-only discovery, logs in a temp dir, shm files cleaned."""
+    log_dir = tempfile.mkdtemp(prefix="clutch_ros_log_")
+    domain = 20 + os.getpid() % 180
+    saved = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_LOG_DIR",
+                                            "RMW_IMPLEMENTATION")}
+    os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_LOG_DIR=log_dir,
+                      RMW_IMPLEMENTATION="rmw_fastrtps_cpp")
+    before = {p.name for p in SHM.glob("fastrtps_*")} if SHM.exists() else set()
+    yield
+    for key, value in saved.items():
+        if value is None:
+            os.environ.pop(key, None)
+        else:
+            os.environ[key] = value
+    if SHM.exists():
+        in_use = _shm_in_use()
+        for path in SHM.glob("fastrtps_*"):
+            if path.name not in before and path.name not in in_use:
+                path.unlink(missing_ok=True)
+
+
+class NodeProcess:
+    """A clutch_ros executable in its own session, output captured to a file."""
+
+    def __init__(self, args: Sequence[str], log_dir: Path, name: str) -> None:
+        self.name = name
+        self.log_path = log_dir / f"{name}.log"
+        self._log = open(self.log_path, "w")
+        self.popen = subprocess.Popen([sys.executable, "-m", "clutch_ros", *args], stdout=self._log,
+                                      stderr=subprocess.STDOUT, start_new_session=True, env=os.environ.copy())
+
+    @property
+    def pid(self) -> int:
+        return self.popen.pid
+
+    def alive(self) -> bool:
+        return self.popen.poll() is None
+
+    def wait(self, timeout: float) -> int:
+        return self.popen.wait(timeout=timeout)
+
+    def stop(self, timeout: float = 10.0) -> int:
+        """One SIGINT to this process, then SIGKILL if it has not ended within ``timeout``."""
+        if self.alive():
+            os.kill(self.pid, signal.SIGINT)
+            try:
+                self.popen.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                os.kill(self.pid, signal.SIGKILL)
+                self.popen.wait()
+        self._log.close()
+        return self.popen.returncode
+
+    def kill(self) -> None:
+        if self.alive():
+            os.kill(self.pid, signal.SIGKILL)
+            self.popen.wait()
+
+    def output(self) -> str:
+        self._log.flush()
+        return self.log_path.read_text()
+
+
+class NodeProcesses:
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = log_dir
+        self.started: list[NodeProcess] = []
+
+    def start(self, *args: str, name: str | None = None) -> NodeProcess:
+        proc = NodeProcess(args, self.log_dir, name or f"{args[0]}-{len(self.started)}")
+        self.started.append(proc)
+        return proc
+
+    def stop_all(self) -> None:
+        for proc in reversed(self.started):
+            proc.stop()
+
+
+@pytest.fixture
+def nodes(tmp_path: Path) -> Iterator[NodeProcesses]:
+    """Start clutch_ros executables as separate processes; each is ended by its own pid afterwards."""
+    registry = NodeProcesses(tmp_path)
+    yield registry
+    registry.stop_all()
+
+
+def wait_until(predicate, timeout: float, interval: float = 0.05) -> bool:  # type: ignore[no-untyped-def]
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(interval)
+    return predicate()
