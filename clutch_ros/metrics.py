@@ -68,7 +68,7 @@ __all__ = [
     "lockup_index",
     "dissipated_energy",
     "jerk",
-    "format_metrics",
+    "format_metrics_table",
 ]
 
 METRIC_KEYS: tuple[str, ...] = (
@@ -316,14 +316,26 @@ def launch_metrics(trace: Any, *, lock_band: float | None = None, stall_speed: f
     return result
 
 
-def format_metrics(metrics: Mapping[str, Any]) -> str:
-    """Aligned ``key  value`` lines for a terminal."""
-    width = max(map(len, metrics))
-    lines = []
-    for key, value in metrics.items():
+def format_metrics_table(runs: Mapping[str, Mapping[str, Any]]) -> str:
+    """A text table: one row per metric, one column per run (``name -> metrics``).
+
+    Floats are shown to four significant digits, ``None`` as ``null``.
+    """
+    names = list(runs)
+    keys: list[str] = []
+    for metrics in runs.values():
+        keys += [k for k in metrics if k not in keys]
+
+    def text(value: Any) -> str:
+        if value is None:
+            return "null"
         if isinstance(value, float):
-            text = f"{value:.6g}"
-        else:
-            text = "null" if value is None else str(value)
-        lines.append(f"{key:<{width}}  {text}")
+            return f"{value:.4g}"
+        return str(value)
+
+    rows = [["metric", *names]] + [[key, *(text(runs[n].get(key)) for n in names)] for key in keys]
+    widths = [max(len(row[c]) for row in rows) for c in range(len(rows[0]))]
+    lines = ["  ".join(cell.ljust(w) if c == 0 else cell.rjust(w) for c, (cell, w) in enumerate(zip(row, widths)))
+             for row in rows]
+    lines.insert(1, "  ".join("-" * w for w in widths))
     return "\n".join(lines)

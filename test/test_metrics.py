@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from clutch_ros.metrics import (EXTRA_KEYS, METRIC_KEYS, MetricsError, dissipated_energy, jerk, launch_metrics,
-                                lockup_index)
+from clutch_ros.metrics import (EXTRA_KEYS, METRIC_KEYS, MetricsError, dissipated_energy, format_metrics_table, jerk,
+                                launch_metrics, lockup_index)
 from clutch_ros.params import RPM
 from clutch_ros.trace import RunTrace
 
@@ -205,3 +205,14 @@ def test_missing_compute_time_and_acceleration_fallback_to_vehicle_speed() -> No
 def test_short_trace_is_refused() -> None:
     with pytest.raises(MetricsError, match="two samples"):
         launch_metrics(make_trace(1))
+
+
+def test_metrics_table_has_one_column_per_run_and_a_row_per_key() -> None:
+    locked = launch_metrics(ramp_lock_trace())
+    slipping = launch_metrics(ramp_lock_trace(slip0=100.0, t_lock=5.0))
+    table = format_metrics_table({"fast": locked, "slow": slipping})
+    lines = table.splitlines()
+    assert lines[0].split() == ["metric", "fast", "slow"]
+    assert len(lines) == 2 + len(locked)
+    lockup = next(line for line in lines if line.startswith("lockup_time_s"))
+    assert lockup.split()[1:] == ["1", "null"]
