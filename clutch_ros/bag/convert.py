@@ -1,0 +1,311 @@
+"""Between bags and :class:`~clutch_ros.trace.RunTrace`: the topics of SPEC section 4 as aligned arrays.
+
+:func:`load_trace` reads a recorded launch. Samples are the stamps of
+``/driveline/joint_states``; every other topic is matched to them by header
+stamp: the command, the controller status, the plant status and the vehicle
+topics by equal stamp, the reference by the latest stamp at or before the
+sample (it may come at its own rate). Joints, reference fields and status keys
+are looked up by name.
+
+:func:`write_trace` is the inverse: it serializes a trace into the same
+topics, so the analysis can be tested on runs with known answers and the
+headless simulator can store its runs as bags. Serialization uses the
+installed ``.msg`` definitions (mcap_ros2's CDR encoder); nothing here imports
+rclpy.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap_ros2._dynamic import serialize_dynamic
+
+from ..topics import JOINTS, REFERENCE_FIELDS, TOPICS, topic
+from ..trace import DEFAULT_LOCK_BAND, RunTrace
+from .metadata import RUN_RECORD, parse_record
+from .reader import BagError, BagReader
+from .schema import message_definition
+from .writer import BagWriter
+
+__all__ = [
+    "STATE_TOPIC", "COMMAND_TOPIC", "REFERENCE_TOPIC", "ANALYSIS_TOPICS",
+    "MissingTopicError", "encoder", "load_trace", "write_trace", "trace_messages", "status_values",
+    "stamp_of",
+]
+
+STATE_TOPIC = "/driveline/joint_states"
+COMMAND_TOPIC = "/clutch/command"
+REFERENCE_TOPIC = "/driveline/reference"
+ANALYSIS_TOPICS = (STATE_TOPIC, COMMAND_TOPIC, REFERENCE_TOPIC)
+"""Topics without which a launch cannot be evaluated."""
+
+class MissingTopicError(BagError):
+    """A topic the analysis needs is absent from the bag, or holds no messages."""
+
+    def __init__(self, path: Path, missing: Sequence[str], present: Iterable[str]) -> None:
+        have = ", ".join(sorted(present)) or "none"
+        super().__init__(f"{str(path)!r} lacks {', '.join(missing)} (topics in the bag: {have})")
+        self.missing = tuple(missing)
+
+
+# ----------------------------------------------------------------------------- encoding
+@functools.lru_cache(maxsize=None)
+def encoder(type_name: str) -> Callable[[Mapping[str, Any]], bytes]:
+    """CDR encoder for ``type_name`` taking a nested mapping of field values."""
+    encoders = serialize_dynamic(type_name, message_definition(type_name))
+    fn = encoders[type_name]
+    return lambda fields: bytes(fn(fields))
+
+
+def _stamp(ns: int) -> dict[str, int]:
+    return {"sec": int(ns // 1_000_000_000), "nanosec": int(ns % 1_000_000_000)}
+
+
+def _header(ns: int, frame: str = "") -> dict[str, Any]:
+    return {"stamp": _stamp(ns), "frame_id": frame}
+
+
+def _text(value: Any) -> str:
+    if isinstance(value, (bool, np.bool_)):
+        return "true" if value else "false"
+    if isinstance(value, (float, np.floating)):
+        return repr(float(value))
+    return str(value)
+
+
+def _status(ns: int, name: str, values: Mapping[str, Any]) -> dict[str, Any]:
+    return {"header": _header(ns), "status": [{
+        "level": 0, "name": name, "message": "", "hardware_id": "clutch_ros",
+        "values": [{"key": k, "value": _text(v)} for k, v in values.items()]}]}
+
+
+def _angles(time: np.ndarray, speed: np.ndarray) -> np.ndarray:
+    if time.size < 2:
+        return np.zeros_like(speed)
+    increments = 0.5 * (speed[1:] + speed[:-1]) * np.diff(time)
+    return np.concatenate([[0.0], np.cumsum(increments)])
+
+
+def trace_messages(trace: RunTrace) -> Iterator[tuple[str, int, dict[str, Any]]]:
+    """``(topic, stamp_ns, fields)`` for every sample of ``trace``, in time order.
+
+    Commands, references, vehicle and status topics are emitted only for the
+    samples where the trace holds a value for them.
+    """
+    stamps = np.round(trace.time * 1e9).astype(np.int64)
+    angles = [_angles(trace.time, s) for s in (trace.engine_speed, trace.clutch_speed, trace.wheel_speed)]
+    has_command = np.isfinite(trace.clutch_demand) & np.isfinite(trace.engine_request)
+    reference = np.column_stack([trace.reference, trace.reference_d1, trace.reference_d2, trace.reference_d3,
+                                 trace.engine_launch_speed, trace.pedal])
+    has_reference = np.isfinite(trace.reference)
+    has_controller = trace.has("strategy") or trace.has("controller_mode") or trace.has("compute_time_us")
+    for k, ns in enumerate(stamps):
+        ns = int(ns)
+        yield "/clock", ns, {"clock": _stamp(ns)}
+        yield STATE_TOPIC, ns, {
+            "header": _header(ns), "name": list(JOINTS),
+            "position": [float(a[k]) for a in angles],
+            "velocity": [float(trace.engine_speed[k]), float(trace.clutch_speed[k]), float(trace.wheel_speed[k])],
+            "effort": [float(trace.engine_torque[k]), float(trace.clutch_torque[k]), float(trace.shaft_torque[k])]}
+        if np.isfinite(trace.vehicle_speed[k]):
+            yield "/vehicle/twist", ns, {"header": _header(ns, "base_link"),
+                                         "twist": {"linear": {"x": float(trace.vehicle_speed[k])}}}
+        if np.isfinite(trace.vehicle_accel[k]):
+            yield "/vehicle/accel", ns, {"header": _header(ns, "base_link"),
+                                         "accel": {"linear": {"x": float(trace.vehicle_accel[k])}}}
+        yield "/driveline/status", ns, _status(ns, "plant", {
+            "mode": "stick" if trace.locked[k] else "slip", "stalled": bool(trace.stalled[k]),
+            "failsafe": False, "rejected_commands": 0})
+        if has_reference[k]:
+            values = [0.0 if not math.isfinite(v) else float(v) for v in reference[k]]
+            yield REFERENCE_TOPIC, ns, {"header": _header(ns), "name": list(REFERENCE_FIELDS), "position": values}
+            if np.isfinite(trace.pedal[k]):
+                yield "/driver/pedal", ns, {"data": float(trace.pedal[k])}
+        if has_command[k]:
+            yield COMMAND_TOPIC, ns, {"header": _header(ns), "name": ["clutch", "engine"],
+                                      "effort": [float(trace.clutch_demand[k]), float(trace.engine_request[k])]}
+            if has_controller:
+                yield "/controller/status", ns, _status(ns, "controller", {
+                    "strategy": trace.strategy[k], "mode": int(trace.controller_mode[k]),
+                    "region": int(trace.controller_region[k]),
+                    "compute_time_us": float(trace.compute_time_us[k]),
+                    "infeasible": bool(trace.infeasible[k]), "fallback": bool(trace.fallback[k])})
+
+
+def write_trace(trace: RunTrace, path: str | Path, *, topics: Iterable[str] | None = None,
+                compression: str = "zstd", records: Mapping[str, Mapping[str, Any]] | None = None,
+                log_offset_ns: int = 0) -> Path:
+    """Write ``trace`` as a bag at ``path`` (a new directory); returns it.
+
+    ``topics`` limits the topics written (all of SPEC section 4 by default);
+    ``records`` are MCAP metadata records (name -> key-value mapping); log
+    times are the stamps plus ``log_offset_ns``.
+    """
+    wanted = set(topics) if topics is not None else {t.name for t in TOPICS}
+    with BagWriter(path, compression=compression, chunk_interval=float("inf")) as writer:
+        for record_name, record in (records or {}).items():
+            writer.add_metadata(record_name, dict(record))
+        for name in (t.name for t in TOPICS if t.name in wanted):
+            writer.add_topic(name, topic(name).type)
+        encoders = {name: encoder(topic(name).type) for name in wanted if writer.has_topic(name)}
+        for name, ns, fields in trace_messages(trace):
+            if name in encoders:
+                writer.write(name, encoders[name](fields), log_time_ns=ns + log_offset_ns)
+    return Path(path)
+
+
+# ----------------------------------------------------------------------------- decoding
+def stamp_of(message: Any) -> int:
+    """Header stamp of a decoded message in ns (``clock`` for rosgraph_msgs/Clock)."""
+    stamp = message.clock if hasattr(message, "clock") else message.header.stamp
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def status_values(message: Any, name: str) -> dict[str, str] | None:
+    """Key-value pairs of the status called ``name`` in a decoded DiagnosticArray, or None."""
+    for status in message.status:
+        if status.name == name:
+            return {kv.key: kv.value for kv in status.values}
+    return None
+
+
+def _flag(text: str | None) -> bool:
+    return str(text).strip().lower() in ("true", "1", "yes", "on")
+
+
+def _number(text: str | None, default: float = math.nan) -> float:
+    try:
+        return float(text) if text is not None else default
+    except ValueError:
+        return default
+
+
+def _mode(text: str | None) -> int:
+    if text is None:
+        return -1
+    t = text.strip().lower()
+    if t in ("slip", "0"):
+        return 0
+    if t in ("stick", "1"):
+        return 1
+    value = _number(t)
+    return int(value) if math.isfinite(value) else -1
+
+
+def _named(names: Sequence[str], values: Sequence[float], wanted: Sequence[str]) -> list[float]:
+    index = {n: k for k, n in enumerate(names)}
+    out = []
+    for w in wanted:
+        k = index.get(w)
+        out.append(float(values[k]) if k is not None and k < len(values) else math.nan)
+    return out
+
+
+def load_trace(source: str | Path | BagReader, *, require: Sequence[str] = (STATE_TOPIC,),
+               lock_band: float | None = None) -> RunTrace:
+    """The launch recorded in a bag as a :class:`RunTrace` at the joint-state stamps.
+
+    Raises
+    ------
+    MissingTopicError
+        If a topic in ``require`` is absent or empty.
+    BagError
+        If the bag cannot be read.
+    """
+    reader = source if isinstance(source, BagReader) else BagReader(source)
+    topics = reader.topics()
+    missing = [t for t in require if t not in topics or topics[t].message_count == 0]
+    if missing:
+        raise MissingTopicError(reader.path, missing, [t for t, s in topics.items() if s.message_count])
+
+    state: dict[int, list[float]] = {}
+    command: dict[int, list[float]] = {}
+    reference: dict[int, list[float]] = {}
+    twist: dict[int, float] = {}
+    accel: dict[int, float] = {}
+    plant: dict[int, dict[str, str]] = {}
+    controller: dict[int, dict[str, str]] = {}
+    wanted = [STATE_TOPIC, COMMAND_TOPIC, REFERENCE_TOPIC, "/vehicle/twist", "/vehicle/accel",
+              "/driveline/status", "/controller/status"]
+    for bag_message, msg in reader.decoded(wanted):
+        name = bag_message.topic
+        ns = stamp_of(msg)
+        if name == STATE_TOPIC:
+            state[ns] = (_named(msg.name, msg.velocity, JOINTS) + _named(msg.name, msg.effort, JOINTS))
+        elif name == COMMAND_TOPIC:
+            command[ns] = _named(msg.name, msg.effort, ("clutch", "engine"))
+        elif name == REFERENCE_TOPIC:
+            reference[ns] = _named(msg.name, msg.position, REFERENCE_FIELDS)
+        elif name == "/vehicle/twist":
+            twist[ns] = float(msg.twist.linear.x)
+        elif name == "/vehicle/accel":
+            accel[ns] = float(msg.accel.linear.x)
+        elif name == "/driveline/status":
+            values = status_values(msg, "plant")
+            if values is not None:
+                plant[ns] = values
+        elif name == "/controller/status":
+            values = status_values(msg, "controller")
+            if values is not None:
+                controller[ns] = values
+
+    stamps = np.array(sorted(state), dtype=np.int64)
+    n = stamps.size
+    columns = np.array([state[s] for s in stamps], dtype=float).reshape(n, 6)
+
+    def exact(table: Mapping[int, Any], convert: Callable[[Any], Any], fill: Any, dtype: Any) -> np.ndarray:
+        return np.array([convert(table[s]) if s in table else fill for s in stamps], dtype=dtype)
+
+    commands = np.array([command.get(int(s), [math.nan, math.nan]) for s in stamps], dtype=float).reshape(n, 2)
+    refs = np.full((n, len(REFERENCE_FIELDS)), math.nan)
+    if reference:
+        ref_stamps = np.array(sorted(reference), dtype=np.int64)
+        ref_values = np.array([reference[s] for s in ref_stamps], dtype=float)
+        index = np.searchsorted(ref_stamps, stamps, side="right") - 1
+        valid = index >= 0
+        refs[valid] = ref_values[index[valid]]
+
+    locked = exact(plant, lambda v: _mode(v.get("mode")) == 1, False, bool) if plant else None
+    stalled = exact(plant, lambda v: _flag(v.get("stalled")), False, bool)
+    metadata: dict[str, Any] = {"bag": str(reader.path), "file": reader.file_path.name,
+                                "truncated": reader.truncated, "problem": reader.problem,
+                                "topics": {t: s.message_count for t, s in topics.items()},
+                                "locked_source": "plant_status" if plant else "slip_band"}
+    for record_name, record in reader.metadata.items():
+        if record_name != "rosbag2":
+            metadata[record_name] = parse_record(record)
+    band = lock_band if lock_band is not None else _lock_band(metadata)
+    return RunTrace(
+        time=stamps * 1e-9,
+        engine_speed=columns[:, 0], clutch_speed=columns[:, 1], wheel_speed=columns[:, 2],
+        engine_torque=columns[:, 3], clutch_torque=columns[:, 4], shaft_torque=columns[:, 5],
+        clutch_demand=commands[:, 0], engine_request=commands[:, 1],
+        reference=refs[:, 0], reference_d1=refs[:, 1], reference_d2=refs[:, 2], reference_d3=refs[:, 3],
+        engine_launch_speed=refs[:, 4], pedal=refs[:, 5],
+        vehicle_speed=exact(twist, float, math.nan, float), vehicle_accel=exact(accel, float, math.nan, float),
+        locked=locked, stalled=stalled,
+        controller_mode=exact(controller, lambda v: _mode(v.get("mode")), -1, np.int64),
+        controller_region=exact(controller, lambda v: int(_number(v.get("region"), -1)), -1, np.int64),
+        compute_time_us=exact(controller, lambda v: _number(v.get("compute_time_us")), math.nan, float),
+        infeasible=exact(controller, lambda v: _flag(v.get("infeasible")), False, bool),
+        fallback=exact(controller, lambda v: _flag(v.get("fallback")), False, bool),
+        strategy=exact(controller, lambda v: v.get("strategy", ""), "", object),
+        metadata=metadata, lock_band=band)
+
+
+def _lock_band(metadata: Mapping[str, Any]) -> float:
+    """The controller's ``lock_band`` from the recorded parameters, else the default."""
+    parameters = metadata.get(RUN_RECORD, {}).get("parameters") or {}
+    if not isinstance(parameters, Mapping):
+        return DEFAULT_LOCK_BAND
+    controller = parameters.get("/controller", parameters.get("controller", {}))
+    try:
+        value = float(controller.get("lock_band", DEFAULT_LOCK_BAND))
+    except (AttributeError, TypeError, ValueError):
+        return DEFAULT_LOCK_BAND
+    return value if math.isfinite(value) and value > 0 else DEFAULT_LOCK_BAND
