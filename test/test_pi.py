@@ -1,0 +1,119 @@
+"""PI baseline: the control law in isolation, then the paper's claims in closed loop."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from clutch_ros.control.base import make_controller
+from clutch_ros.control.pi import PiController, PiParams
+from clutch_ros.params import RPM, DrivelineParams, ParameterError, load_ros_params_file
+from clutch_ros.signals import Command, Measurement, ReferenceSample
+
+PLANT = DrivelineParams()
+CONFIG = Path(__file__).resolve().parents[1] / "config" / "pi.yaml"
+
+
+def measurement(engine_rpm: float, clutch_rpm: float, engine_torque: float = 0.0, stamp_ns: int = 0) -> Measurement:
+    return Measurement(stamp_ns=stamp_ns, engine_speed=engine_rpm * RPM, clutch_speed=clutch_rpm * RPM,
+                       wheel_speed=clutch_rpm * RPM / PLANT.gear_ratio, engine_torque=engine_torque,
+                       clutch_torque=0.0, shaft_torque=0.0)
+
+
+def reference(r: float = 500.0, launch_rpm: float = 1800.0) -> ReferenceSample:
+    return ReferenceSample(stamp_ns=0, r=r, engine_launch_speed=launch_rpm * RPM, pedal=0.5)
+
+
+def test_registered_as_strategy_pi_and_refuses_unknown_options() -> None:
+    controller = make_controller("pi", PLANT)
+    assert isinstance(controller, PiController) and controller.name == "pi"
+    with pytest.raises(ParameterError, match="pi_gain"):
+        PiController(PLANT, pi_gain=1.0)
+    with pytest.raises(ParameterError, match="pi_speed_kp"):
+        PiController(PLANT, pi_speed_kp=-1.0)
+
+
+def test_config_file_holds_the_default_tuning() -> None:
+    values = load_ros_params_file(CONFIG, "controller")
+    assert values["strategy"] == "pi"
+    tuning = {k: v for k, v in values.items() if k.startswith("pi_")}
+    assert PiParams.from_mapping(tuning) == PiParams()
+
+
+def test_engine_request_is_the_shaft_reference_through_the_ratio_within_the_engine_map() -> None:
+    controller = PiController(PLANT)
+    out = controller.step(measurement(1800, 0), reference(r=700.0))
+    assert out.command.engine_torque == pytest.approx(700.0 / PLANT.gear_ratio)
+    out = controller.step(measurement(1800, 0), reference(r=5000.0))
+    assert out.command.engine_torque == pytest.approx(PLANT.engine_torque_limit(1800 * RPM))
+
+
+def test_proportional_and_feedforward_terms_of_the_first_step() -> None:
+    # first step: demand = T_e + Kp e + Ki e dt, inside the rate limit
+    kp, ki = 0.5, 2.0
+    controller = PiController(PLANT, pi_speed_kp=kp, pi_speed_ki=ki)
+    error = 10.0 * RPM
+    out = controller.step(measurement(1810, 0, engine_torque=3.0), reference(launch_rpm=1800))
+    expected = 3.0 + kp * error + ki * error * PLANT.sample_time
+    assert expected < PLANT.clutch_rate_max * PLANT.sample_time
+    assert out.command.clutch_torque == pytest.approx(expected)
+
+
+def test_speed_reference_is_the_largest_of_launch_idle_and_clutch_speed() -> None:
+    params = dict(pi_speed_kp=1.0, pi_speed_ki=0.0, pi_torque_feedforward=0.0, pi_clutch_speed_filter=0.0)
+    cases = [((2000, 500, 1800), 200), ((900, 500, 600), 100), ((2500, 2300, 1800), 200)]
+    for (engine, clutch, launch), error_rpm in cases:
+        controller = PiController(PLANT, **params)
+        out = controller.step(measurement(engine, clutch), reference(launch_rpm=launch))
+        assert out.command.clutch_torque == pytest.approx(min(error_rpm * RPM, PLANT.clutch_rate_max * PLANT.sample_time))
+    # with the engine below its reference the clutch opens
+    controller = PiController(PLANT, **params)
+    assert controller.step(measurement(1500, 0), reference(launch_rpm=1800)).command.clutch_torque == 0.0
+
+
+def test_clutch_speed_low_pass_has_the_stated_time_constant() -> None:
+    tau = 0.05
+    controller = PiController(PLANT, pi_clutch_speed_filter=tau)
+    controller.step(measurement(2000, 0), reference(launch_rpm=800))
+    steps = 200
+    for _ in range(steps):
+        controller.step(measurement(2000, 1000), reference(launch_rpm=800))
+    # backward-Euler first-order filter of a step: 1 - (tau / (tau + dt))^k
+    dt = PLANT.sample_time
+    expected = 1000 * RPM * (1.0 - (tau / (tau + dt)) ** steps)
+    assert controller.clutch_speed_filtered == pytest.approx(expected)
+
+
+def test_demand_ramps_at_the_actuator_rate_saturates_and_does_not_wind_up() -> None:
+    controller = PiController(PLANT)
+    step = PLANT.clutch_rate_max * PLANT.sample_time
+    demands = [controller.step(measurement(2500, 0), reference(launch_rpm=1500)).command.clutch_torque
+               for _ in range(60)]
+    ramp = np.minimum(step * np.arange(1, 61), PLANT.clutch_torque_max)
+    np.testing.assert_allclose(demands, ramp, rtol=1e-12)
+    # 35 samples at the upper limit with 1000 rpm of error: an unprotected integrator would hold the clutch
+    # shut for seconds after the error reverses; here the demand falls at the rate limit from the next sample
+    falling = [controller.step(measurement(1400, 0), reference(launch_rpm=1500)).command.clutch_torque
+               for _ in range(3)]
+    np.testing.assert_allclose(falling, PLANT.clutch_torque_max - step * np.arange(1, 4), rtol=1e-12)
+
+
+def test_demand_never_leaves_zero_to_the_maximum() -> None:
+    rng = np.random.default_rng(3)
+    controller = PiController(PLANT)
+    for k in range(500):
+        out = controller.step(measurement(rng.uniform(600, 3000), rng.uniform(0, 3000), rng.uniform(-15, 130), k),
+                              reference(r=rng.uniform(0, 1200), launch_rpm=rng.uniform(1500, 2000)))
+        assert 0.0 <= out.command.clutch_torque <= PLANT.clutch_torque_max
+
+
+def test_takeover_continues_the_previous_demand() -> None:
+    controller = PiController(PLANT)
+    previous = Command(clutch_torque=55.0, engine_torque=60.0)
+    y, ref = measurement(1850, 900, engine_torque=60.0), reference(launch_rpm=1800)
+    controller.initialize(y, ref, previous)
+    out = controller.step(y, ref)
+    error = 50 * RPM
+    assert out.command.clutch_torque == pytest.approx(55.0 + controller.params.pi_speed_ki * error * PLANT.sample_time)
