@@ -25,8 +25,8 @@ MAX_PENDING = 200
 class ControllerNode(Node):
     """Runs the selected strategy behind the Supervisor; ``strategy`` can be switched live."""
 
-    def __init__(self) -> None:
-        super().__init__("controller")
+    def __init__(self, **node_options: Any) -> None:
+        super().__init__("controller", **node_options)
         self.physics = ParameterSet(self, DrivelineParams)
         self.settings = ParameterSet(self, ControllerParams, check=self._check, on_change=self._changed)
         self._candidate: Controller | None = None

@@ -5,10 +5,10 @@ from __future__ import annotations
 import sys
 import time
 from collections.abc import Sequence
+from typing import Any
 
-import rclpy
 from geometry_msgs.msg import AccelStamped, TwistStamped
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -25,8 +25,8 @@ from .runner import run_node
 class PlantNode(Node):
     """Hybrid driveline plant; real-time or lock-step clocked, with a command fail-safe."""
 
-    def __init__(self) -> None:
-        super().__init__("plant")
+    def __init__(self, **node_options: Any) -> None:
+        super().__init__("plant", **node_options)
         self.physics = ParameterSet(self, DrivelineParams, on_change=self._physics_changed)
         self.settings = ParameterSet(self, PlantNodeParams, on_change=self._settings_changed)
         self.dt_ns = round(self.physics.values.sample_time * 1e9)
@@ -132,7 +132,7 @@ def wait_for_peers(node: PlantNode, executor: SingleThreadedExecutor) -> bool:
 def run_lockstep(node: PlantNode, executor: SingleThreadedExecutor) -> None:
     """Advance one sample each time the command stamped for the current sample has arrived."""
     started = node.settings.values.open_loop
-    while rclpy.ok() and not node.finished():
+    while node.context.ok() and not node.finished():
         node.publish()
         if not node.settings.values.open_loop:
             published = time.monotonic_ns()
@@ -158,7 +158,7 @@ def run_realtime(node: PlantNode, executor: SingleThreadedExecutor) -> None:
     dt = node.dt_ns
     deadline = time.monotonic_ns()
     node.guard.received_at_ns = deadline  # the time-out counts from the first sample
-    while rclpy.ok() and not node.finished():
+    while node.context.ok() and not node.finished():
         node.publish()
         deadline += dt
         while True:

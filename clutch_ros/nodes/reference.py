@@ -6,6 +6,7 @@ import dataclasses
 import math
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
@@ -22,8 +23,8 @@ from .runner import run_node
 class ReferenceNode(Node):
     """On each /clock sample t_k, publishes the reference for t_k and, one sample ahead, for t_k+1."""
 
-    def __init__(self) -> None:
-        super().__init__("reference")
+    def __init__(self, **node_options: Any) -> None:
+        super().__init__("reference", **node_options)
         self.physics = ParameterSet(self, DrivelineParams, on_change=lambda *_: self._rebuild())
         self.settings = ParameterSet(self, ReferenceParams, on_change=lambda *_: self._rebuild())
         self.dt_ns = round(self.physics.values.sample_time * 1e9)

@@ -1,0 +1,56 @@
+"""Print the README's parameter tables from the parameter dataclasses (the single source)."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import sys
+
+TABLES = [
+    ("plant: physics (also read by reference and controller as the nominal model)", "clutch_ros.params", "DrivelineParams"),
+    ("plant: node", "clutch_ros.params", "PlantNodeParams"),
+    ("controller", "clutch_ros.control.supervisor", "ControllerParams"),
+    ("reference", "clutch_ros.reference", "ReferenceParams"),
+    ("recorder", "clutch_ros.nodes.recorder", "RecorderParams"),
+]
+
+
+def _default(field: dataclasses.Field) -> str:  # type: ignore[type-arg]
+    value = field.default if field.default is not dataclasses.MISSING else field.default_factory()  # type: ignore[misc]
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    if isinstance(value, tuple):
+        return "[" + ", ".join(f"{v:.4g}" for v in value) + "]"
+    if isinstance(value, str):
+        return f"`{value}`" if value else '""'
+    return str(value).lower() if isinstance(value, bool) else str(value)
+
+
+def table(cls: type) -> str:
+    rows = ["| parameter | default | unit | range | description |", "|---|---|---|---|---|"]
+    for f in dataclasses.fields(cls):
+        meta = f.metadata
+        if meta.get("choices"):
+            allowed = " / ".join(meta["choices"])
+        elif meta.get("lo") is not None or meta.get("hi") is not None:
+            allowed = f"{meta.get('lo'):g} .. {meta.get('hi'):g}"
+        else:
+            allowed = ""
+        note = " (read-only)" if meta.get("read_only") else ""
+        rows.append(f"| `{f.name}` | {_default(f)} | {meta.get('unit', '')} | {allowed} | {meta.get('description', '')}{note} |")
+    return "\n".join(rows)
+
+
+def main() -> int:
+    for title, module, name in TABLES:
+        try:
+            cls = getattr(importlib.import_module(module), name)
+        except (ImportError, AttributeError) as exc:
+            print(f"<!-- {title}: {exc} -->")
+            continue
+        print(f"#### {title}\n\n{table(cls)}\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
