@@ -10,11 +10,11 @@
 Nothing in this package imports rclpy.
 """
 
-from .convert import ANALYSIS_TOPICS, MissingTopicError, load_trace, write_trace
+from .convert import ANALYSIS_TOPICS, MissingTopicError, load_trace, recover_bag, write_trace
 from .reader import BagError, BagMessage, BagNotFoundError, BagReader, CorruptBagError, EmptyBagError
 from .writer import BagWriteError, BagWriter
 
 __all__ = [
     "ANALYSIS_TOPICS", "BagError", "BagMessage", "BagNotFoundError", "BagReader", "BagWriteError", "BagWriter",
-    "CorruptBagError", "EmptyBagError", "MissingTopicError", "load_trace", "write_trace",
+    "CorruptBagError", "EmptyBagError", "MissingTopicError", "load_trace", "recover_bag", "write_trace",
 ]

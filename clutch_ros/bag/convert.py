@@ -35,7 +35,7 @@ from .writer import BagWriter
 __all__ = [
     "STATE_TOPIC", "COMMAND_TOPIC", "REFERENCE_TOPIC", "ANALYSIS_TOPICS",
     "MissingTopicError", "encoder", "load_trace", "write_trace", "trace_messages", "status_values",
-    "stamp_of",
+    "stamp_of", "recover_bag",
 ]
 
 STATE_TOPIC = "/driveline/joint_states"
@@ -309,3 +309,30 @@ def _lock_band(metadata: Mapping[str, Any]) -> float:
     except (AttributeError, TypeError, ValueError):
         return DEFAULT_LOCK_BAND
     return value if math.isfinite(value) and value > 0 else DEFAULT_LOCK_BAND
+
+
+def recover_bag(source: str | Path | BagReader, destination: str | Path) -> Path:
+    """Copy every readable message of ``source`` (for example a bag whose recorder was killed) into a new,
+    complete bag at ``destination``, with the same topics, schemas, QoS and metadata records."""
+    import yaml
+
+    reader = source if isinstance(source, BagReader) else BagReader(source)
+    with BagWriter(destination, chunk_interval=float("inf")) as writer:
+        for name, record in reader.metadata.items():
+            if name != "rosbag2":
+                writer.add_metadata(name, record)
+        for channel_id, channel in sorted(reader.channels.items()):
+            schema = reader.schemas.get(channel.schema_id)
+            if schema is None:
+                continue
+            try:
+                profiles = yaml.safe_load(channel.metadata.get("offered_qos_profiles", "")) or None
+            except yaml.YAMLError:
+                profiles = None
+            writer.add_topic(channel.topic, schema.name, qos_profiles=profiles,
+                             definition=schema.data.decode("utf-8"),
+                             rihs01=channel.metadata.get("topic_type_hash") or None)
+        for message in reader.messages():
+            writer.write(message.topic, message.data, log_time_ns=message.log_time_ns,
+                         publish_time_ns=message.publish_time_ns)
+    return Path(destination)

@@ -14,6 +14,7 @@ from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
+from mcap.exceptions import EndOfFile
 from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap_ros2.decoder import DecoderFactory
@@ -124,7 +125,13 @@ class BagReader:
                     inner = breakup_chunk(record, validate_crc=True) if isinstance(record, Chunk) else [record]
                 except StopIteration:
                     break
-                except Exception as exc:  # any damage ends the readable part of the file
+                except EndOfFile:
+                    if collect:
+                        self.truncated = True
+                        self.problem = ("the file ends before its footer (the writer did not close it); "
+                                        f"{self.file_path.stat().st_size} bytes, every complete chunk recovered")
+                    break
+                except Exception as exc:  # any other damage ends the readable part of the file
                     if collect:
                         self.truncated = True
                         self.problem = _describe(exc, f.tell(), self.file_path)

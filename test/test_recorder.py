@@ -1,0 +1,159 @@
+"""The recorder node as a separate process: nothing lost on SIGINT, readable after SIGKILL."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from rosbags.rosbag2 import Reader as RosbagsReader
+from rosbags.typesys import Stores, get_typestore
+
+from clutch_ros.bag import BagReader, recover_bag
+from clutch_ros.bag.metadata import CONFIG_RECORD, RUN_RECORD, parse_record
+from clutch_ros.topics import TOPICS
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+PUBLISHER = Path(__file__).with_name("bag_publisher.py")
+TOPIC_NAMES = sorted(t.name for t in TOPICS)
+
+
+def wait_until(predicate, timeout: float) -> bool:  # type: ignore[no-untyped-def]
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and not predicate():
+        time.sleep(0.05)
+    return bool(predicate())
+
+
+def index_of(topic: str, msg: object) -> int:
+    """The sample number the test publisher encoded in a decoded message."""
+    if topic == "/clock":
+        return round((msg.clock.sec * 1_000_000_000 + msg.clock.nanosec) / 10_000_000)
+    if topic == "/driver/pedal":
+        return round(msg.data)
+    if topic in ("/driveline/status", "/controller/status"):
+        return int({kv.key: kv.value for kv in msg.status[0].values}["index"])
+    if topic == "/vehicle/twist":
+        return round(msg.twist.linear.x)
+    if topic == "/vehicle/accel":
+        return round(msg.accel.linear.x)
+    names = list(msg.name)
+    if topic == "/driveline/joint_states":
+        return round(msg.velocity[names.index("engine")])
+    if topic == "/clutch/command":
+        return round(msg.effort[names.index("clutch")])
+    return round(msg.position[names.index("shaft_torque")])
+
+
+def recorded_indices(bag: Path) -> dict[str, list[int]]:
+    reader = BagReader(bag)
+    indices: dict[str, list[int]] = {name: [] for name in TOPIC_NAMES}
+    for message, msg in reader.decoded():
+        indices[message.topic].append(index_of(message.topic, msg))
+    return indices
+
+
+def start(args: list[str], log: Path) -> subprocess.Popen[bytes]:
+    with open(log, "wb") as out:
+        return subprocess.Popen([sys.executable, *args], stdout=out, stderr=subprocess.STDOUT,
+                                start_new_session=True, env=os.environ.copy())
+
+
+def stop(proc: subprocess.Popen[bytes], sig: int = signal.SIGINT, timeout: float = 15.0) -> int:
+    if proc.poll() is None:
+        os.kill(proc.pid, sig)
+        try:
+            proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait()
+    return proc.returncode
+
+
+def start_recorder(tmp_path: Path, bag: Path, *extra: str) -> subprocess.Popen[bytes]:
+    return start(["-m", "clutch_ros", "recorder", "--ros-args", "-p", f"bag:={bag}",
+                  "-p", 'run_config:="{\\"controller\\": \\"test\\", \\"duration\\": 3.0}"', *extra],
+                 tmp_path / "recorder.log")
+
+
+def published(log: Path) -> list[tuple[int, int]]:
+    lines = log.read_text().split("\n")
+    return [tuple(map(int, line.split())) for line in lines[:-1] if line]  # the last line may be partial
+
+
+def test_sigint_while_publishing_keeps_every_message_sent_before_it(tmp_path: Path) -> None:
+    bag = tmp_path / "run"
+    recorder = start_recorder(tmp_path, bag)
+    pub_log = tmp_path / "published.txt"
+    publisher = start([str(PUBLISHER), str(pub_log), "--count", "0", "--rate", "100"], tmp_path / "publisher.log")
+    try:
+        assert wait_until(lambda: pub_log.exists() and len(published(pub_log)) >= 200, timeout=60), \
+            (tmp_path / "publisher.log").read_text() + (tmp_path / "recorder.log").read_text()
+        signal_ns = time.time_ns()
+        assert stop(recorder) == 0, (tmp_path / "recorder.log").read_text()
+    finally:
+        stop(publisher)
+        stop(recorder, signal.SIGKILL)
+    sent_before = [k for k, t in published(pub_log) if t < signal_ns]
+    assert len(sent_before) >= 200
+    indices = recorded_indices(bag)
+    for name in TOPIC_NAMES:
+        got = indices[name]
+        assert got == list(range(len(got))), f"{name}: samples out of order or missing"
+        assert len(got) >= len(sent_before), f"{name}: {len(sent_before) - len(got)} messages sent before SIGINT lost"
+    # the independent reader opens the same bag and agrees on every count
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    with RosbagsReader(bag) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        assert counts == {name: len(indices[name]) for name in TOPIC_NAMES}
+        for connection, _, raw in reader.messages(connections=[c for c in reader.connections
+                                                              if c.topic == "/driveline/joint_states"]):
+            msg = typestore.deserialize_cdr(raw, connection.msgtype)
+        assert round(msg.velocity[0]) == indices["/driveline/joint_states"][-1]
+    config = parse_record(BagReader(bag).metadata[CONFIG_RECORD])
+    assert config["run_config"] == {"controller": "test", "duration": 3.0}
+    assert config["package_version"]
+    run = parse_record(BagReader(bag).metadata[RUN_RECORD])
+    assert "/bag_test_publisher" in run["parameters"]
+    assert run["message_counts"]["/clock"] == len(indices["/clock"])
+
+
+def test_sigkill_leaves_every_complete_chunk_readable(tmp_path: Path) -> None:
+    bag = tmp_path / "killed"
+    recorder = start_recorder(tmp_path, bag, "-p", "chunk_interval:=0.2")
+    pub_log = tmp_path / "published.txt"
+    publisher = start([str(PUBLISHER), str(pub_log), "--count", "150", "--rate", "100"],
+                      tmp_path / "publisher.log")
+    try:
+        assert publisher.wait(timeout=60) == 0, (tmp_path / "publisher.log").read_text()
+        time.sleep(1.0)  # several chunk intervals after the last message
+        os.kill(recorder.pid, signal.SIGKILL)
+        recorder.wait(timeout=10)
+    finally:
+        stop(publisher)
+        stop(recorder, signal.SIGKILL)
+    assert not (bag / "metadata.yaml").exists()
+    reader = BagReader(bag)
+    assert reader.truncated and "footer" in reader.problem
+    indices = recorded_indices(bag)
+    assert all(indices[name] == list(range(150)) for name in TOPIC_NAMES), \
+        {name: len(v) for name, v in indices.items()}
+    # the recovered copy is a complete bag that the independent reader opens
+    fixed = recover_bag(bag, tmp_path / "recovered")
+    with RosbagsReader(fixed) as other:
+        assert {c.topic: c.msgcount for c in other.connections} == {name: 150 for name in TOPIC_NAMES}
+
+
+def test_bad_parameters_end_with_a_message_not_a_traceback(tmp_path: Path) -> None:
+    existing = tmp_path / "exists"
+    existing.mkdir()
+    (existing / "file").write_text("x")
+    proc = start(["-m", "clutch_ros", "recorder", "--ros-args", "-p", f"bag:={existing}"], tmp_path / "bad.log")
+    assert proc.wait(timeout=30) == 2
+    text = (tmp_path / "bad.log").read_text()
+    assert "exists already" in text and "Traceback" not in text
