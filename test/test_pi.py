@@ -53,7 +53,7 @@ def test_engine_request_is_the_shaft_reference_through_the_ratio_within_the_engi
 def test_proportional_and_feedforward_terms_of_the_first_step() -> None:
     # first step: demand = T_e + Kp e + Ki e dt, inside the rate limit
     kp, ki = 0.5, 2.0
-    controller = PiController(PLANT, pi_speed_kp=kp, pi_speed_ki=ki)
+    controller = PiController(PLANT, pi_speed_kp=kp, pi_speed_ki=ki, pi_launch_speed_slew=0.0)
     error = 10.0 * RPM
     out = controller.step(measurement(1810, 0, engine_torque=3.0), reference(launch_rpm=1800))
     expected = 3.0 + kp * error + ki * error * PLANT.sample_time
@@ -62,7 +62,7 @@ def test_proportional_and_feedforward_terms_of_the_first_step() -> None:
 
 
 def test_speed_reference_is_the_largest_of_launch_idle_and_clutch_speed() -> None:
-    params = dict(pi_speed_kp=1.0, pi_speed_ki=0.0, pi_torque_feedforward=0.0, pi_clutch_speed_filter=0.0)
+    params = dict(pi_speed_kp=1.0, pi_speed_ki=0.0, pi_torque_feedforward=0.0, pi_launch_speed_slew=0.0)
     cases = [((2000, 500, 1800), 200), ((900, 500, 600), 100), ((2500, 2300, 1800), 200)]
     for (engine, clutch, launch), error_rpm in cases:
         controller = PiController(PLANT, **params)
@@ -73,21 +73,21 @@ def test_speed_reference_is_the_largest_of_launch_idle_and_clutch_speed() -> Non
     assert controller.step(measurement(1500, 0), reference(launch_rpm=1800)).command.clutch_torque == 0.0
 
 
-def test_clutch_speed_low_pass_has_the_stated_time_constant() -> None:
-    tau = 0.05
-    controller = PiController(PLANT, pi_clutch_speed_filter=tau)
-    controller.step(measurement(2000, 0), reference(launch_rpm=800))
-    steps = 200
-    for _ in range(steps):
-        controller.step(measurement(2000, 1000), reference(launch_rpm=800))
-    # backward-Euler first-order filter of a step: 1 - (tau / (tau + dt))^k
-    dt = PLANT.sample_time
-    expected = 1000 * RPM * (1.0 - (tau / (tau + dt)) ** steps)
-    assert controller.clutch_speed_filtered == pytest.approx(expected)
+def test_launch_speed_target_slews_from_the_initial_engine_speed() -> None:
+    slew = 50.0
+    controller = PiController(PLANT, pi_speed_kp=1.0, pi_speed_ki=0.0, pi_torque_feedforward=0.0,
+                              pi_launch_speed_slew=slew)
+    demands = [controller.step(measurement(2000, 0), reference(launch_rpm=1800)).command.clutch_torque
+               for _ in range(50)]
+    # the target starts at 2000 rpm and falls by slew * dt per sample until it reaches 1800 rpm
+    k = np.arange(50)
+    target = np.maximum(2000 * RPM - slew * PLANT.sample_time * k, 1800 * RPM)
+    np.testing.assert_allclose(demands, 2000 * RPM - target, rtol=1e-12, atol=1e-12)
+    assert controller.launch_speed == pytest.approx(1800 * RPM)
 
 
 def test_demand_ramps_at_the_actuator_rate_saturates_and_does_not_wind_up() -> None:
-    controller = PiController(PLANT)
+    controller = PiController(PLANT, pi_launch_speed_slew=0.0)
     step = PLANT.clutch_rate_max * PLANT.sample_time
     demands = [controller.step(measurement(2500, 0), reference(launch_rpm=1500)).command.clutch_torque
                for _ in range(60)]
@@ -109,11 +109,18 @@ def test_demand_never_leaves_zero_to_the_maximum() -> None:
         assert 0.0 <= out.command.clutch_torque <= PLANT.clutch_torque_max
 
 
-def test_takeover_continues_the_previous_demand() -> None:
-    controller = PiController(PLANT)
+@pytest.mark.parametrize("slew", [0.0, 50.0])
+def test_takeover_continues_the_previous_demand(slew: float) -> None:
+    controller = PiController(PLANT, pi_launch_speed_slew=slew)
     previous = Command(clutch_torque=55.0, engine_torque=60.0)
     y, ref = measurement(1850, 900, engine_torque=60.0), reference(launch_rpm=1800)
     controller.initialize(y, ref, previous)
     out = controller.step(y, ref)
-    error = 50 * RPM
-    assert out.command.clutch_torque == pytest.approx(55.0 + controller.params.pi_speed_ki * error * PLANT.sample_time)
+    # the integrator absorbs the P and feedforward terms at the take-over error e0; the first demand moves from
+    # the previous one only by the change of the P term and one integration step at the new error e1
+    e0 = 50 * RPM if slew == 0.0 else 0.0  # with a slew the target starts at the engine speed
+    e1 = 50 * RPM if slew == 0.0 else slew * PLANT.sample_time
+    p = controller.params
+    expected = 55.0 + p.pi_speed_kp * (e1 - e0) + p.pi_speed_ki * e1 * PLANT.sample_time
+    assert out.command.clutch_torque == pytest.approx(expected)
+    assert abs(out.command.clutch_torque - 55.0) < 1.0

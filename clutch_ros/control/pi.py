@@ -8,23 +8,26 @@ reference:
 
   .. math::
 
-      \\omega_{ref} = \\max(\\omega_{launch}, \\omega_{idle}, \\hat\\omega_c),
+      \\omega_{ref} = \\max(\\omega_{launch}^*, \\omega_{idle}, \\omega_c),
 
-  with :math:`\\hat\\omega_c` the clutch speed through a first-order low-pass
-  of time constant ``clutch_speed_filter``. The clutch torque demand is
+  where :math:`\\omega_{launch}^*` moves from the engine speed at the first
+  sample to the pedal's launch speed :math:`\\omega_{launch}` at no more than
+  ``pi_launch_speed_slew`` (so a launch that starts above the launch speed does
+  not begin with a clutch grab). The clutch torque demand is
 
   .. math::
 
-      T_{c,dem} = T_e + K_p e + K_i \\int e \\, dt, \\qquad e = \\omega_e - \\omega_{ref},
+      T_{c,dem} = k_{ff} T_e + K_p e + K_i \\int e \\, dt, \\qquad e = \\omega_e - \\omega_{ref},
 
-  where the measured engine torque is a decoupling feedforward: with the
-  engine speed on its reference the clutch carries what the engine delivers,
-  and the PI only corrects the difference.
+  where the measured engine torque is a decoupling feedforward
+  (``pi_torque_feedforward`` :math:`k_{ff}`): with the engine speed on its
+  reference the clutch carries what the engine delivers, and the PI only
+  corrects the difference, including the error of the actuator's torque map
+  when the true friction coefficient differs from the nominal one.
 
 * **Engine torque is set open loop** from the drive-shaft torque reference
-  (C_1 of Fig. 7): :math:`\\hat T_e = r / i`, optionally plus
-  :math:`J_e \\dot\\omega_{ref}` for the engine's own acceleration
-  (``engine_inertia_compensation``; off by default, as in the paper).
+  (C_1 of Fig. 7): :math:`\\hat T_e = r / i`, the engine torque that gives
+  the shaft torque ``r`` through the ratio while the engine speed is held.
 
 Anti-windup and actuator limits: the demand is limited to
 ``0 <= T_c <= T_c,max`` and to the actuator's rate ``clutch_rate_max``. While
@@ -35,10 +38,11 @@ the integrator to the limited output instead would cancel the proportional
 term at every rate-limited sample and slow the engagement to the integral
 rate.) The engine request is limited to ``T_e,min <= T_e <= T_e,max(w_e)``.
 
-Once the clutch speed passes the launch speed, the engine has to accelerate
-with the vehicle; the engine torque request stays at ``r / i``, so the
-clutch passes less torque and the drive-shaft torque drops below ``r``, the
-behaviour the paper reports and criticizes.
+Once the clutch speed reaches the launch speed the clutch sticks and the
+engine has to accelerate with the vehicle; the engine torque request stays at
+``r / i``, so the shaft carries only the locked-driveline share
+:math:`J_v / (J_{tot} + J_v)` of it and the drive-shaft torque drops below
+``r``, the behaviour the paper reports and criticizes.
 """
 
 from __future__ import annotations
@@ -61,13 +65,12 @@ class PiParams(ParamsBase):
 
     pi_speed_kp: float = spec(1.84, "proportional gain from engine speed error to clutch torque",
                               unit="Nm s/rad", lo=0.0, hi=100.0)
-    pi_speed_ki: float = spec(3.7, "integral gain from engine speed error to clutch torque",
+    pi_speed_ki: float = spec(10.0, "integral gain from engine speed error to clutch torque",
                               unit="Nm/rad", lo=0.0, hi=1000.0)
-    pi_clutch_speed_filter: float = spec(0.02, "time constant of the low-pass on w_c in the speed reference",
-                                         unit="s", lo=0.0, hi=1.0)
+    pi_launch_speed_slew: float = spec(50.0, "rate at which the launch speed target moves from the initial engine "
+                                       "speed to w_launch; 0 steps at once", unit="rad/s^2", lo=0.0, hi=1e5)
     pi_torque_feedforward: float = spec(1.0, "share of the measured engine torque fed forward to the clutch demand",
                                         unit="", lo=0.0, hi=1.0)
-    pi_engine_inertia_compensation: bool = spec(False, "add J_e dw_ref/dt to the engine request")
 
 
 class PiController:
@@ -94,18 +97,19 @@ class PiController:
 
     def reset(self) -> None:
         self.integral = 0.0
-        self.clutch_speed_filtered: float | None = None
-        self.previous_reference_speed: float | None = None
+        self.launch_speed: float | None = None
         self.previous_demand = 0.0
 
     def _reference_speed(self, y: Measurement, ref: ReferenceSample) -> float:
-        tau = self.params.pi_clutch_speed_filter
-        if self.clutch_speed_filtered is None or tau == 0.0:
-            self.clutch_speed_filtered = y.clutch_speed
+        slew = self.params.pi_launch_speed_slew
+        if slew == 0.0:
+            self.launch_speed = ref.engine_launch_speed
+        elif self.launch_speed is None:
+            self.launch_speed = y.engine_speed
         else:
-            alpha = self.dt / (tau + self.dt)
-            self.clutch_speed_filtered += alpha * (y.clutch_speed - self.clutch_speed_filtered)
-        return max(ref.engine_launch_speed, self.plant.idle_speed, self.clutch_speed_filtered)
+            step = slew * self.dt
+            self.launch_speed += min(max(ref.engine_launch_speed - self.launch_speed, -step), step)
+        return max(self.launch_speed, self.plant.idle_speed, y.clutch_speed)
 
     def initialize(self, y: Measurement, ref: ReferenceSample, previous: Command | None) -> None:
         """Take over so that the first demand continues ``previous`` without a step."""
@@ -113,7 +117,6 @@ class PiController:
         if previous is None:
             return
         reference_speed = self._reference_speed(y, ref)
-        self.previous_reference_speed = reference_speed
         error = y.engine_speed - reference_speed
         feedforward = self.params.pi_torque_feedforward * y.engine_torque
         self.integral = previous.clutch_torque - feedforward - self.params.pi_speed_kp * error
@@ -137,9 +140,6 @@ class PiController:
         self.previous_demand = demand
 
         engine_request = ref.r / plant.gear_ratio
-        if p.pi_engine_inertia_compensation and self.previous_reference_speed is not None:
-            engine_request += plant.engine_inertia * (reference_speed - self.previous_reference_speed) / dt
-        self.previous_reference_speed = reference_speed
         engine_request = min(max(engine_request, plant.engine_torque_min), plant.engine_torque_limit(y.engine_speed))
 
         mode = 1 if abs(y.engine_speed - y.clutch_speed) < DEFAULT_LOCK_BAND else 0
