@@ -1,0 +1,8 @@
+"""Launch MPC: the problem over the PWA design model, its online solution, and its explicit solution.
+
+* :mod:`.problem`: weights, constraints, parameter vector, one parametric program per mode sequence;
+* :mod:`.online`: the same problem solved at every step (DAQP or HiGHS, called directly);
+* :mod:`.mpqp`: the multiparametric solver (critical-region exploration);
+* :mod:`.partition`: the versioned partition file;
+* :mod:`.locate`: point location in the partition.
+"""

@@ -1,0 +1,278 @@
+"""Multiparametric QP by exploration of critical regions, with DAQP as the LP/QP oracle.
+
+For one mode sequence the program (see :class:`~clutch_ros.mpc.problem.SequenceProgram`)
+
+.. math::
+
+    \\min_z \\tfrac12 z^T H z + (f + F\\theta)^T z \\quad \\text{s.t.} \\quad G z \\le w + S\\theta
+
+is strictly convex, so its minimiser is a continuous piecewise-affine function
+of ``theta``. On the critical region of an active set ``A`` the KKT conditions
+give, with :math:`M = G_A H^{-1} G_A^T`,
+
+.. math::
+
+    \\lambda_A(\\theta) = -M^{-1}\\left(w_A + S_A\\theta + G_A H^{-1}(f + F\\theta)\\right),
+    \\qquad z(\\theta) = -H^{-1}\\left(f + F\\theta + G_A^T\\lambda_A(\\theta)\\right),
+
+and the region is ``{theta : lambda_A(theta) >= 0, G_I z(theta) <= w_I + S_I theta}``
+inside the parameter box. The exploration starts from feasible points, solves the
+QP there (DAQP) to get the optimal active set, builds its region, and steps across
+every facet (found with one Chebyshev LP per inequality, which also drops the
+redundant ones) to a point just outside, where the next QP names the neighbour.
+Active sets already met are not built twice. A final pass samples the box at
+random and restarts the exploration from any point whose active set is new, until
+a pass finds none.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .problem import NTHETA, SequenceProgram
+
+__all__ = ["CriticalRegion", "explore_sequence", "chebyshev_ball"]
+
+_INF = 1e30
+_LAMBDA_TOL = 1e-9
+_RADIUS_MIN = 1e-6
+_FACET_MIN = 1e-7
+_STEP = 1e-5
+
+
+@dataclasses.dataclass(frozen=True)
+class CriticalRegion:
+    """One critical region ``A th <= b`` (normalised parameter) with its affine optimiser and value.
+
+    ``Z th + z0`` is the optimiser; ``1/2 th' Cq th + c th + c0`` the sequence cost;
+    ``center`` and ``radius`` the Chebyshev ball; ``lower``/``upper`` the bounding box.
+    """
+
+    sequence: int
+    active: tuple[int, ...]
+    A: NDArray[np.float64]
+    b: NDArray[np.float64]
+    Z: NDArray[np.float64]
+    z0: NDArray[np.float64]
+    Cq: NDArray[np.float64]
+    c: NDArray[np.float64]
+    c0: float
+    center: NDArray[np.float64]
+    radius: float
+    lower: NDArray[np.float64]
+    upper: NDArray[np.float64]
+
+
+def _lp(cost: NDArray[np.float64], A: NDArray[np.float64], upper: NDArray[np.float64],
+        eq: tuple[NDArray[np.float64], float] | None = None) -> NDArray[np.float64] | None:
+    """Minimise ``cost'x`` subject to ``A x <= upper`` (and one equality row) with DAQP."""
+    import daqp
+
+    n = A.shape[1]
+    sense = np.zeros(A.shape[0], dtype=np.int32)
+    lower = np.full(A.shape[0], -_INF)
+    if eq is not None:
+        A = np.vstack([eq[0][None, :], A])
+        upper = np.concatenate([[eq[1]], upper])
+        lower = np.concatenate([[eq[1]], lower])
+        sense = np.concatenate([np.array([5], dtype=np.int32), sense])
+    x, _, flag, _ = daqp.solve(np.zeros((n, n)), cost, np.ascontiguousarray(A), upper, lower, sense, eps_prox=1e-6)
+    return x if flag >= 1 else None
+
+
+def chebyshev_ball(A: NDArray[np.float64], b: NDArray[np.float64], *,
+                   on_row: int | None = None) -> tuple[NDArray[np.float64], float]:
+    """Centre and radius of the largest ball in ``A th <= b`` (rows of unit norm).
+
+    With ``on_row`` the ball lies in the hyperplane of that row (the facet's
+    relative Chebyshev ball). The radius is capped at 2 (the box has half-width 1)
+    and is negative for an empty set.
+    """
+    d = A.shape[1]
+    if on_row is None:
+        norms = np.linalg.norm(A, axis=1)
+        rows, rhs, eq = A, b, None
+    else:
+        a = A[on_row]
+        keep = np.arange(A.shape[0]) != on_row
+        rows, rhs = A[keep], b[keep]
+        projected = rows - np.outer(rows @ a, a) / (a @ a)
+        norms = np.linalg.norm(projected, axis=1)
+        eq = (np.concatenate([a, [0.0]]), float(b[on_row]))
+    M = np.hstack([rows, norms[:, None]])
+    M = np.vstack([M, np.concatenate([np.zeros(d), [1.0]])])
+    rhs = np.concatenate([rhs, [2.0]])
+    cost = np.zeros(d + 1)
+    cost[-1] = -1.0
+    x = _lp(cost, M, rhs, eq)
+    if x is None:
+        return np.zeros(d), -1.0
+    return x[:d], float(x[-1])
+
+
+def _bounding_box(A: NDArray[np.float64], b: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    d = A.shape[1]
+    lower, upper = np.full(d, -1.0), np.full(d, 1.0)
+    for j in range(d):
+        e = np.zeros(d)
+        e[j] = 1.0
+        lo = _lp(e, A, b)
+        hi = _lp(-e, A, b)
+        if lo is not None:
+            lower[j] = lo[j]
+        if hi is not None:
+            upper[j] = hi[j]
+    return lower, upper
+
+
+class _SequenceExplorer:
+    """Critical regions of one :class:`SequenceProgram` over the box ``[-1, 1]^d``."""
+
+    def __init__(self, prog: SequenceProgram, index: int) -> None:
+        import daqp
+
+        self._qp = daqp.solve
+        self.prog = prog
+        self.index = index
+        self.Hinv = np.linalg.inv(prog.H)
+        self.G = prog.G
+        d = NTHETA
+        box_A = np.vstack([np.eye(d), -np.eye(d)])
+        box_b = np.ones(2 * d)
+        Tn = np.linalg.norm(prog.T, axis=1)
+        self.fixed_A = np.vstack([box_A, prog.T / Tn[:, None]])
+        self.fixed_b = np.concatenate([box_b, prog.t / Tn])
+        self.lower = np.full(prog.G.shape[0], -_INF)
+        self.seen: set[tuple[int, ...]] = set()
+        self.regions: list[CriticalRegion] = []
+
+    def admits(self, th: NDArray[np.float64]) -> bool:
+        return bool(np.all(np.abs(th) <= 1.0) and self.prog.admits(th))
+
+    def active_set(self, th: NDArray[np.float64]) -> tuple[int, ...] | None:
+        p = self.prog
+        x, _, flag, info = self._qp(p.H, p.f + p.F @ th, p.G, p.w + p.S @ th, self.lower)
+        if flag < 1:
+            return None
+        return tuple(int(i) for i in np.flatnonzero(info["lam"] > _LAMBDA_TOL))
+
+    def region(self, active: tuple[int, ...]) -> tuple[CriticalRegion | None, list[NDArray[np.float64]]]:
+        """Build the region of ``active``; also return points just across its crossable facets."""
+        p = self.prog
+        Hinv = self.Hinv
+        act = list(active)
+        inact = np.setdiff1d(np.arange(p.G.shape[0]), act)
+        d = NTHETA
+        # Null-space solution of the KKT system, affine in th: columns [th | 1].
+        grad = np.hstack([p.F, p.f[:, None]])              # f + F th
+        if act:
+            GA = p.G[act]
+            Q, R = np.linalg.qr(GA.T, mode="complete")
+            k = len(act)
+            if abs(np.linalg.det(R[:k, :k])) < 1e-300 or np.min(np.abs(np.diag(R[:k, :k]))) < 1e-10:
+                return None, []
+            Q1, Q2 = Q[:, :k], Q[:, k:]
+            rhs = np.hstack([p.S[act], p.w[act][:, None]])  # G_A z = w_A + S_A th
+            zp = Q1 @ np.linalg.solve(R[:k, :k].T, rhs)
+            if Q2.shape[1]:
+                Hr = Q2.T @ p.H @ Q2
+                y = -np.linalg.solve(Hr, Q2.T @ (p.H @ zp + grad))
+                zt = zp + Q2 @ y
+            else:
+                zt = zp
+            lam = -np.linalg.solve(R[:k, :k], Q1.T @ (p.H @ zt + grad))
+            L, l0 = lam[:, :d], lam[:, d]
+        else:
+            zt = -Hinv @ grad
+            L, l0 = np.zeros((0, d)), np.zeros(0)
+        Z, z0 = zt[:, :d], zt[:, d]
+        # Region rows: -L th <= l0 ; (G_I Z - S_I) th <= w_I - G_I z0
+        A_dual, b_dual = -L, l0
+        A_primal = p.G[inact] @ Z - p.S[inact]
+        b_primal = p.w[inact] - p.G[inact] @ z0
+        A = np.vstack([A_dual, A_primal])
+        b = np.concatenate([b_dual, b_primal])
+        norms = np.linalg.norm(A, axis=1)
+        trivial = norms < 1e-10
+        if np.any(trivial & (b < -1e-9)):
+            return None, []
+        A, b = A[~trivial] / norms[~trivial, None], b[~trivial] / norms[~trivial]
+        n_cross = A.shape[0]
+        A = np.vstack([A, self.fixed_A])
+        b = np.concatenate([b, self.fixed_b])
+        center, radius = chebyshev_ball(A, b)
+        if radius < _RADIUS_MIN:
+            return None, []
+        # Facets: one relative Chebyshev LP per row; rows without a facet are redundant.
+        keep, steps = [], []
+        slack = b - A @ center
+        for j in range(A.shape[0]):
+            if slack[j] > 2.0 * 1.0 + 1e-9 and j >= n_cross:
+                continue   # a box row farther than the box diameter cannot bound the region
+            fc, fr = chebyshev_ball(A, b, on_row=j)
+            if fr <= _FACET_MIN:
+                continue
+            keep.append(j)
+            if j < n_cross:
+                steps.append(fc + _STEP * A[j])
+        A, b = A[keep], b[keep]
+        Cq, cq = p.cost_quadratic, p.cost_linear
+        nz = p.nz
+        # V(z, th) with z = Z th + z0: quadratic in th.
+        W = np.vstack([Z, np.eye(d)])
+        w0 = np.concatenate([z0, np.zeros(d)])
+        Cth = W.T @ Cq @ W
+        cth = W.T @ (Cq @ w0 + cq)
+        c0 = float(0.5 * w0 @ Cq @ w0 + cq @ w0 + p.cost_constant)
+        lower, upper = _bounding_box(A, b)
+        del nz
+        return CriticalRegion(sequence=self.index, active=active, A=A, b=b, Z=Z, z0=z0, Cq=Cth, c=cth, c0=c0,
+                              center=center, radius=radius, lower=lower, upper=upper), steps
+
+    def explore(self, seeds: list[NDArray[np.float64]], tick: Callable[[int], None] | None = None) -> int:
+        """Explore from ``seeds``; return the number of new regions."""
+        stack = list(seeds)
+        found = 0
+        while stack:
+            th = stack.pop()
+            if not self.admits(th):
+                continue
+            active = self.active_set(th)
+            if active is None or active in self.seen:
+                continue
+            self.seen.add(active)
+            region, steps = self.region(active)
+            if region is None:
+                continue
+            self.regions.append(region)
+            found += 1
+            if tick is not None:
+                tick(1)
+            stack.extend(steps)
+        return found
+
+
+def explore_sequence(prog: SequenceProgram, index: int, *, samples: int = 2000, rounds: int = 6,
+                     seed: int = 0, tick: Callable[[int], None] | None = None) -> list[CriticalRegion]:
+    """All critical regions of ``prog`` (sequence number ``index``) over the normalised box.
+
+    ``samples`` random points per completion round (at most ``rounds`` rounds,
+    stopping at the first that finds no new active set) seed the exploration.
+    """
+    rng = np.random.default_rng(seed + 7919 * index)
+    ex = _SequenceExplorer(prog, index)
+    for _ in range(rounds):
+        points = [th for th in rng.uniform(-1.0, 1.0, (samples, NTHETA)) if ex.admits(th)]
+        new_seeds = []
+        for th in points:
+            active = ex.active_set(th)
+            if active is not None and active not in ex.seen:
+                new_seeds.append(th)
+        if not new_seeds:
+            break
+        ex.explore(new_seeds, tick)
+    return ex.regions
