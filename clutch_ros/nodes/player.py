@@ -1,0 +1,87 @@
+"""Player node: republishes the serialized messages of a bag with their recorded timing."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import yaml
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+
+from ..bag.reader import BagReader
+from .recorder import get_message
+
+
+def _qos(profiles_yaml: str) -> QoSProfile:
+    """The first offered QoS profile recorded for a topic (reliable, depth 100 when none)."""
+    try:
+        profiles = yaml.safe_load(profiles_yaml) if profiles_yaml else None
+    except yaml.YAMLError:
+        profiles = None
+    profile = profiles[0] if isinstance(profiles, list) and profiles and isinstance(profiles[0], dict) else {}
+    reliability = (ReliabilityPolicy.BEST_EFFORT if str(profile.get("reliability")).lower() == "best_effort"
+                   else ReliabilityPolicy.RELIABLE)
+    durability = (DurabilityPolicy.TRANSIENT_LOCAL if str(profile.get("durability")).lower() == "transient_local"
+                  else DurabilityPolicy.VOLATILE)
+    depth = int(profile.get("depth") or 100)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=max(depth, 100), reliability=reliability,
+                      durability=durability)
+
+
+class PlayerNode(Node):
+    """One publisher per replayed topic; ``play`` sends the bag once at ``rate`` times the recorded speed."""
+
+    def __init__(self, reader: BagReader, *, topics: Sequence[str], remap: Mapping[str, str],
+                 clock_hz: float = 0.0) -> None:
+        super().__init__("replay")
+        self.reader = reader
+        info = reader.topics()
+        self.topics = list(topics)
+        self.publishers_by_topic: dict[str, Any] = {}
+        for name in self.topics:
+            self.publishers_by_topic[name] = self.create_publisher(
+                get_message(info[name].type), remap.get(name, name), _qos(info[name].metadata.get(
+                    "offered_qos_profiles", "")))
+        self.clock_hz = clock_hz
+        self.clock_pub = self.create_publisher(Clock, "/clock", 100) if clock_hz > 0 else None
+        self.published = 0
+
+    def wait_for_subscribers(self, count: int, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if all(p.get_subscription_count() >= count for p in self.publishers_by_topic.values()):
+                return True
+            time.sleep(0.02)
+        return False
+
+    def _publish_clock(self, bag_ns: int) -> None:
+        if self.clock_pub is not None:
+            msg = Clock()
+            msg.clock.sec, msg.clock.nanosec = bag_ns // 1_000_000_000, bag_ns % 1_000_000_000
+            self.clock_pub.publish(msg)
+
+    def play(self, *, rate: float) -> None:
+        """Publish every selected message at its recorded log time, scaled by ``1 / rate``."""
+        first = self.reader.start_ns or 0
+        start = time.monotonic_ns()
+        clock_period = int(1e9 / self.clock_hz) if self.clock_hz > 0 else 0
+        next_clock = 0
+        for message in self.reader.messages(self.topics):
+            offset = message.log_time_ns - first
+            due = start + int(offset / rate)
+            while True:
+                now = time.monotonic_ns()
+                bag_now = first + int((now - start) * rate)
+                if clock_period and now >= next_clock:
+                    self._publish_clock(min(bag_now, message.log_time_ns))
+                    next_clock = now + int(clock_period / rate) if rate > 0 else now + clock_period
+                if now >= due:
+                    break
+                wake = min(due, next_clock) if clock_period else due
+                time.sleep(max(0.0, (wake - now) * 1e-9))
+            self.publishers_by_topic[message.topic].publish(message.data)
+            self.published += 1
+        self._publish_clock(self.reader.end_ns or first)
