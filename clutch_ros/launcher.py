@@ -21,6 +21,8 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+import yaml
+
 from . import __version__
 from .control.base import strategy_names
 from .params import RPM
@@ -76,7 +78,9 @@ def node_arguments(args: argparse.Namespace, bag: Path, config: dict[str, object
     plant += ["-p", f"open_loop:={'true' if open_loop else 'false'}",
               "-p", f"wait_for_subscribers:={1 if open_loop else 2}"]
     controller = ["-p", f"strategy:={'pwlq' if open_loop else args.controller}"]
-    recorder = ["-p", f"bag:={bag}", "-p", f"run_config:={json.dumps(config)}"]
+    # Overrides are parsed as YAML: quote the JSON so it stays one string.
+    quoted = yaml.safe_dump(json.dumps(config), default_style="'", width=1 << 20).strip().removesuffix("...").strip()
+    recorder = ["-p", f"bag:={bag}", "-p", f"run_config:={quoted}"]
     commands = {
         "recorder": recorder,
         "reference": [],
