@@ -14,4 +14,4 @@ reference:
     accel_max: 4.0            # m/s^2 at full pedal, before the engine bound
     torque_reserve: 0.9       # share of the full-load engine torque the pedal map may claim
     launch_speed_min: 157.07963267948966   # rad/s (1500 rpm) at zero pedal
-    launch_speed_max: 209.43951023931956   # rad/s (2000 rpm) at full pedal
+    launch_speed_max: 209.43951023931953   # rad/s (2000 rpm) at full pedal
