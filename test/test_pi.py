@@ -124,3 +124,58 @@ def test_takeover_continues_the_previous_demand(slew: float) -> None:
     expected = 55.0 + p.pi_speed_kp * (e1 - e0) + p.pi_speed_ki * e1 * PLANT.sample_time
     assert out.command.clutch_torque == pytest.approx(expected)
     assert abs(out.command.clutch_torque - 55.0) < 1.0
+
+
+# ---------------------------------------------------------------------------- closed loop (paper section 4)
+def pi_launch(mu: float = 0.2, duration: float = 3.0):
+    from clutch_ros.sim import simulate
+
+    return simulate(controller="pi", plant=DrivelineParams(clutch_mu=mu), duration=duration)
+
+
+@pytest.fixture(scope="module")
+def nominal():
+    return pi_launch()
+
+
+def test_clutch_locks_when_its_speed_reaches_the_launch_speed(nominal) -> None:
+    from clutch_ros.metrics import launch_metrics
+
+    lockup = launch_metrics(nominal)["lockup_time_s"]
+    assert lockup is not None
+    k = int(np.searchsorted(nominal.time, lockup))
+    np.testing.assert_allclose(nominal.clutch_speed[k], nominal.engine_launch_speed[k], atol=20 * RPM)
+
+
+def test_engine_is_held_at_the_launch_speed_not_pulled_down(nominal) -> None:
+    launch = nominal.engine_launch_speed[0]
+    slipping = ~nominal.locked
+    # the engine starts at 2000 rpm and settles on the 1925 rpm launch speed without dipping below it
+    assert np.min(nominal.engine_speed) > launch - 20 * RPM
+    after_slew = slipping & (nominal.time > 0.3)
+    np.testing.assert_allclose(nominal.engine_speed[after_slew], launch, atol=25 * RPM)
+
+
+def test_shaft_torque_drops_to_the_locked_share_once_the_clutch_speed_passes_the_launch_speed(nominal) -> None:
+    # slipping with the engine held, T_s follows r = i T_e; stuck, the engine accelerates with the car and the
+    # shaft carries J_v / (J_tot + J_v) of i T_e. Averaged over two periods of the locked shaft mode.
+    p = DrivelineParams()
+    k_lock = int(np.argmax(nominal.locked))
+    t_lock = nominal.time[k_lock]
+    omega = np.sqrt(p.shaft_stiffness * (1.0 / p.locked_inertia + 1.0 / p.vehicle_inertia))
+    after = (nominal.time >= t_lock) & (nominal.time < t_lock + 2 * 2 * np.pi / omega)
+    before = (nominal.time >= t_lock - 0.3) & (nominal.time < t_lock)
+    r = nominal.reference[k_lock]
+    share = p.vehicle_inertia / (p.locked_inertia + p.vehicle_inertia)
+    np.testing.assert_allclose(np.mean(nominal.shaft_torque[before]), r, rtol=0.03)
+    np.testing.assert_allclose(np.mean(nominal.shaft_torque[after]), share * r, rtol=0.05)
+    assert share < 0.75
+
+
+@pytest.mark.parametrize("mu", [0.1, 0.3, 0.5])
+def test_integral_action_locks_the_clutch_away_from_the_nominal_friction(mu: float) -> None:
+    from clutch_ros.metrics import launch_metrics
+
+    metrics = launch_metrics(pi_launch(mu))
+    assert metrics["lockup_time_s"] is not None and metrics["lockup_time_s"] < 2.5
+    assert not metrics["stalled"]
