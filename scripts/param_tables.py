@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import sys
+from pathlib import Path
 
 TABLES = [
     ("plant: physics (also read by reference and controller as the nominal model)", "clutch_ros.params", "DrivelineParams"),
@@ -41,16 +42,29 @@ def table(cls: type) -> str:
     return "\n".join(rows)
 
 
-def main() -> int:
+BEGIN, END = "<!-- parameter tables: begin -->", "<!-- parameter tables: end -->"
+
+
+def tables() -> str:
+    parts = []
     for title, module, name in TABLES:
-        try:
-            cls = getattr(importlib.import_module(module), name)
-        except (ImportError, AttributeError) as exc:
-            print(f"<!-- {title}: {exc} -->")
-            continue
-        print(f"#### {title}\n\n{table(cls)}\n")
+        cls = getattr(importlib.import_module(module), name)
+        parts.append(f"#### {title}\n\n{table(cls)}\n")
+    return "\n".join(parts)
+
+
+def main(argv: list[str]) -> int:
+    """Print the tables, or with ``--write README.md`` replace the marked block in that file."""
+    if len(argv) == 2 and argv[0] == "--write":
+        path = Path(argv[1])
+        text = path.read_text()
+        head, rest = text.split(BEGIN, 1)
+        _, tail = rest.split(END, 1)
+        path.write_text(f"{head}{BEGIN}\n{tables()}{END}{tail}")
+        return 0
+    print(tables())
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(sys.argv[1:]))

@@ -187,11 +187,14 @@ def _body(node: PlantNode, executor: SingleThreadedExecutor) -> int:
                                 f"after {node.settings.values.start_timeout:.0f} s")
         return 1
     time.sleep(0.3)  # let both sides of every new match settle
+    start = time.monotonic()
     if node.settings.values.mode == "lockstep":
         run_lockstep(node, executor)
     else:
         run_realtime(node, executor)
-    node.get_logger().info(f"finished at t = {node.stamp_ns * 1e-9:.2f} s; "
+    wall = time.monotonic() - start
+    node.get_logger().info(f"finished at t = {node.stamp_ns * 1e-9:.2f} s after {wall:.2f} s wall clock "
+                           f"({node.stamp_ns * 1e-9 / max(wall, 1e-9):.1f}x real time); "
                            f"{node.guard.rejected_total} rejected commands, "
                            f"{node.guard.failsafe_events} fail-safe events")
     end = time.monotonic() + 0.5
