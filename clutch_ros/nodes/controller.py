@@ -63,7 +63,9 @@ class ControllerNode(Node):
     def _check(self, values: ControllerParams, changed: set[str]) -> None:
         """Build the new controller while validating, so a failure becomes the refusal's reason."""
         self._candidate = None
-        if changed & {"strategy", "pwlq_gains_file", "empc_file"}:
+        files = {"pwlq_gains_file"} if values.strategy.startswith("pwlq") else (
+            {"empc_file"} if values.strategy == "empc" else set())
+        if values.strategy != self.strategy or changed & files:
             try:
                 self._candidate = self._build(values)
             except UnknownStrategyError:
@@ -79,8 +81,9 @@ class ControllerNode(Node):
             self._candidate = None
             self.strategy = values.strategy
             self.switches += 1
-            self.get_logger().info(f"strategy switched from {previous!r} to {self.strategy!r} "
-                                   f"at t = {max(self.answered_ns, 0) * 1e-9:.2f} s")
+            what = f"from {previous!r} to {self.strategy!r}" if previous != self.strategy else \
+                f"{self.strategy!r} reloaded"
+            self.get_logger().info(f"strategy switched {what} at t = {max(self.answered_ns, 0) * 1e-9:.2f} s")
 
     # -- data ------------------------------------------------------------------------------
     def _on_plant_status(self, msg: messages.DiagnosticArray) -> None:

@@ -1,0 +1,123 @@
+"""The controller node: refusals, live strategy switching, one answer per state, status topic."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.srv import SetParameters
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+
+from clutch_ros.control.base import strategy_names
+from clutch_ros.nodes import messages
+
+pytestmark = pytest.mark.ros
+
+
+def test_unknown_strategy_is_refused_with_the_valid_names(ros_peer):
+    from clutch_ros.nodes.controller import ControllerNode
+
+    node = ControllerNode(context=ros_peer.context, parameter_overrides=[Parameter("strategy", value="pi")])
+    try:
+        result = node.set_parameters([Parameter("strategy", value="fuzzy")])[0]
+        assert not result.successful
+        for name in strategy_names():
+            assert name in result.reason
+        assert node.strategy == "pi"
+        wrong_type = node.set_parameters([Parameter("strategy", value=3)])[0]
+        assert not wrong_type.successful
+        assert node.get_parameter("strategy").value == "pi"
+    finally:
+        node.destroy_node()
+
+
+def test_missing_controller_file_is_refused_and_the_previous_controller_kept(ros_peer, tmp_path):
+    from clutch_ros.nodes.controller import ControllerNode
+
+    node = ControllerNode(context=ros_peer.context, parameter_overrides=[Parameter("strategy", value="pi")])
+    try:
+        missing = str(tmp_path / "none.json")
+        assert node.set_parameters([Parameter("pwlq_gains_file", value=missing)])[0].successful  # not in use yet
+        assert node.switches == 0
+        result = node.set_parameters([Parameter("strategy", value="pwlq")])[0]
+        assert not result.successful and "none.json" in result.reason
+        assert node.strategy == "pi"
+        corrupt = tmp_path / "corrupt.json"
+        corrupt.write_text('{"L": [[1, 2,')
+        result = node.set_parameters_atomically([Parameter("strategy", value="pwlq"),
+                                                 Parameter("pwlq_gains_file", value=str(corrupt))])
+        assert not result.successful and "corrupt.json" in result.reason
+        assert node.strategy == "pi"
+    finally:
+        node.destroy_node()
+
+
+def test_missing_controller_file_at_startup_is_a_clear_error(nodes, tmp_path):
+    proc = nodes.start("controller", "--ros-args", "-p", "strategy:=pwlq",
+                       "-p", f"pwlq_gains_file:={tmp_path / 'gone.json'}", name="controller-bad")
+    assert proc.wait(30) == 2
+    out = proc.output()
+    assert "gone.json" in out and "Traceback" not in out
+
+
+class StackProbe:
+    """Records commands and controller status; sets the strategy at a chosen sample time."""
+
+    def __init__(self, peer, switch_at_ns: int, strategy: str) -> None:  # type: ignore[no-untyped-def]
+        self.peer = peer
+        self.commands: list[tuple[int, float, float]] = []
+        self.states: list[int] = []
+        self.status: list[tuple[int, dict[str, str]]] = []
+        self.switch_at_ns = switch_at_ns
+        self.strategy = strategy
+        self.future = None
+        self.client = peer.node.create_client(SetParameters, "/controller/set_parameters")
+        peer.node.create_subscription(JointState, "/clutch/command", self._on_command, messages.DATA_QOS)
+        peer.node.create_subscription(JointState, "/driveline/joint_states",
+                                      lambda m: self.states.append(messages.stamp_ns(m.header.stamp)),
+                                      messages.DATA_QOS)
+        peer.node.create_subscription(DiagnosticArray, "/controller/status", self._on_status, messages.DATA_QOS)
+
+    def _on_command(self, msg: JointState) -> None:
+        effort = dict(zip(msg.name, msg.effort))
+        stamp = messages.stamp_ns(msg.header.stamp)
+        self.commands.append((stamp, effort["clutch"], effort["engine"]))
+        if self.future is None and stamp >= self.switch_at_ns:
+            request = SetParameters.Request(parameters=[Parameter("strategy", value=self.strategy).to_parameter_msg()])
+            self.future = self.client.call_async(request)
+
+    def _on_status(self, msg: DiagnosticArray) -> None:
+        self.status.append((messages.stamp_ns(msg.header.stamp), {kv.key: kv.value for kv in msg.status[0].values}))
+
+
+@pytest.mark.slow
+def test_live_switch_is_bumpless_logged_and_every_state_answered_once(nodes, ros_peer):
+    probe = StackProbe(ros_peer, switch_at_ns=600_000_000, strategy="pwlq")
+    nodes.start("reference", name="reference")
+    controller = nodes.start("controller", "--ros-args", "-p", "strategy:=pi", name="controller")
+    assert ros_peer.spin_until(lambda: probe.client.service_is_ready(), timeout=30.0), controller.output()
+    plant = nodes.start("plant", "--ros-args", "-p", "mode:=lockstep", "-p", "duration:=1.5",
+                        "-p", "wait_for_subscribers:=2", name="plant")
+    assert ros_peer.spin_until(lambda: not plant.alive(), timeout=90.0), plant.output()
+    ros_peer.spin_for(0.5)
+    assert plant.wait(5) == 0, plant.output()
+    assert probe.future is not None and probe.future.done()
+    assert probe.future.result().results[0].successful
+
+    stamps = [c[0] for c in probe.commands]
+    assert stamps == sorted(set(stamps)), "a state was answered twice or out of order"
+    assert set(stamps) >= set(range(0, 1_500_000_000, 10_000_000)), "a state went unanswered"
+
+    strategies = [(t, s["strategy"]) for t, s in probe.status]
+    switch_ns = next(t for t, name in strategies if name == "pwlq")
+    assert all(name == "pi" for t, name in strategies if t < switch_ns)
+    assert all(name == "pwlq" for t, name in strategies if t >= switch_ns)
+    assert int(probe.status[-1][1]["switches"]) == 1
+    assert "strategy switched from 'pi' to 'pwlq'" in controller.output()
+
+    commands = np.array([c[1:] for c in probe.commands])
+    k = stamps.index(switch_ns)
+    steps = np.abs(np.diff(commands[k - 1:k + 30], axis=0))
+    assert np.all(steps[:, 0] <= 7.8 + 1e-9), steps[:, 0].max()   # 780 Nm/s at 100 Hz
+    assert np.all(steps[:, 1] <= 10.0 + 1e-9), steps[:, 1].max()  # 1000 Nm/s at 100 Hz
