@@ -22,6 +22,10 @@ Study file (YAML)::
       reference.profile: s_curve
     metrics: [lockup_time_s, dissipated_energy_kJ]   # plotted (all are tabulated)
 
+On the command line, ``--set mu=0.1:0.5:9`` adds a grid axis and
+``--random mu=0.1:0.5 --draws 200 --seed 1`` a random one, to a file or
+without one.
+
 Axis names: ``mu`` (true clutch friction), ``mass`` (kg), ``grade`` (rad),
 ``pedal`` (0..1, held for the launch), ``engine_rpm`` (initial engine speed,
 rpm), ``plant`` (``reduced`` or ``extended``), ``controller``; and any field
@@ -153,9 +157,15 @@ def _scalar(value: Any) -> Any:
     return value
 
 
-def load_study(path: Path | None = None, *, overrides: Sequence[str] = (),
+def load_study(path: Path | None = None, *, overrides: Sequence[str] = (), random_overrides: Sequence[str] = (),
+               draws: int | None = None, seed: int | None = None,
                controllers: Sequence[str] | None = None) -> Study:
-    """Read a study file, then apply ``--set name=values`` overrides (grid axes)."""
+    """Read a study file, then apply command-line overrides.
+
+    ``overrides`` are grid axes ``name=values``; ``random_overrides`` are
+    uniform ranges ``name=low:high`` for random draws, ``draws`` and ``seed``
+    their count and seed.
+    """
     document: dict[str, Any] = {}
     if path is not None:
         try:
@@ -176,8 +186,19 @@ def load_study(path: Path | None = None, *, overrides: Sequence[str] = (),
             raise SweepError(f"--set {item!r}: expected name=values")
         grid[name.strip()] = parse_values(name.strip(), value.strip())
     random_spec = dict(document.get("random") or {})
-    draws = int(random_spec.pop("n", 0))
-    seed = int(random_spec.pop("seed", 0))
+    draws = int(random_spec.pop("n", 0)) if draws is None else int(draws)
+    seed = int(random_spec.pop("seed", 0)) if seed is None else int(seed)
+    random_spec.pop("n", None)
+    random_spec.pop("seed", None)
+    for item in random_overrides:
+        name, sep, value = item.partition("=")
+        low, colon, high = value.partition(":")
+        if not sep or not colon:
+            raise SweepError(f"--random {item!r}: expected name=low:high")
+        try:
+            random_spec[name.strip()] = [float(low), float(high)]
+        except ValueError:
+            raise SweepError(f"--random {item!r}: low and high must be numbers") from None
     ranges: dict[str, tuple[float, float]] = {}
     for name, bounds in random_spec.items():
         if not (isinstance(bounds, (list, tuple)) and len(bounds) == 2):
@@ -398,6 +419,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--jobs", type=int, default=0, help="worker processes (default: all cores)")
     parser.add_argument("--set", dest="overrides", action="append", default=[],
                         help="grid axis, e.g. mu=0.1:0.5:9 or plant=reduced,extended (repeatable)")
+    parser.add_argument("--random", dest="random_overrides", action="append", default=[],
+                        help="uniform random axis, e.g. mu=0.1:0.5 (repeatable; with --draws)")
+    parser.add_argument("--draws", type=int, help="number of random draws")
+    parser.add_argument("--seed", type=int, help="seed of the random draws")
     parser.add_argument("--controllers", help="comma-separated strategies, replacing the file's list")
     parser.add_argument("--duration", type=float, help="simulated time per launch in s")
     parser.add_argument("--no-plots", action="store_true", help="skip the summary figures")
@@ -410,7 +435,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         controllers = args.controllers.split(",") if args.controllers else None
-        study = load_study(args.spec, overrides=args.overrides, controllers=controllers)
+        study = load_study(args.spec, overrides=args.overrides, random_overrides=args.random_overrides,
+                           draws=args.draws, seed=args.seed, controllers=controllers)
         if args.duration is not None:
             study = dataclasses.replace(study, duration=args.duration)
         if args.jobs < 0:

@@ -142,3 +142,13 @@ def test_engine_rpm_axis_is_converted_to_rad_per_s() -> None:
     assert row["error"] == ""
     # the first sample is the initial engine speed, and in 0.05 s the engine barely moves
     assert 1540.0 < row["min_engine_rpm"] <= 1600.0 + 1e-9
+
+
+def test_random_draws_from_the_command_line() -> None:
+    study = load_study(None, random_overrides=["mu=0.1:0.5", "grade=0:0.05"], draws=20, seed=3,
+                       controllers=["pi"])
+    points = list(launch_points(study))
+    assert len(points) == 20 and study.size() == 20
+    assert all(0.1 <= p["mu"] <= 0.5 and 0.0 <= p["grade"] <= 0.05 for p in points)
+    with pytest.raises(SweepError, match="low:high"):
+        load_study(None, random_overrides=["mu=0.3"], draws=2)
