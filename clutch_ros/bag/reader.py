@@ -110,7 +110,7 @@ class BagReader:
             self.start_ns = t if self.start_ns is None else min(self.start_ns, t)
             self.end_ns = t if self.end_ns is None else max(self.end_ns, t)
         if not self.channels and self.truncated and not self.counts:
-            raise CorruptBagError(f"{str(self.file_path)!r} holds no complete chunk ({self.problem})")
+            raise EmptyBagError(f"{str(self.file_path)!r} holds no complete chunk ({self.problem})")
 
     # ------------------------------------------------------------------ scan
     def _scan(self, *, collect: bool) -> Iterator[Message]:

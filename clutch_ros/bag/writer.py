@@ -73,6 +73,7 @@ class BagWriter:
         self._stream = self.file_path.open("wb")
         self._mcap = McapWriter(self._stream, chunk_size=chunk_size, compression=COMPRESSIONS[compression])
         self._mcap.start(profile="ros2", library=f"clutch_ros-{__version__}")
+        self._stream.flush()  # a file killed before its first chunk still shows it is MCAP
         self._topics: dict[str, TopicInfo] = {}
         self._channels: dict[str, int] = {}
         self._schemas: dict[str, int] = {}
