@@ -192,3 +192,30 @@ def test_parameter_service_refuses_with_a_reason(nodes, ros_peer):
     result = future.result().results[0]
     assert not result.successful and "command_timeout" in result.reason
     assert plant.alive()
+
+
+def test_params_file_and_reset_service_restart_the_launch(nodes, ros_peer, tmp_path):
+    from std_srvs.srv import Trigger
+
+    params = tmp_path / "plant.yaml"
+    params.write_text("/**:\n  ros__parameters:\n    initial_engine_speed: 150.0\n"
+                      "plant:\n  ros__parameters:\n    mode: realtime\n    open_loop: true\n"
+                      "    wait_for_subscribers: 1\n")
+    rec = Recorder(ros_peer)
+    plant = nodes.start("plant", "--ros-args", "--params-file", str(params), name="plant-reset")
+    client = ros_peer.node.create_client(Trigger, "/plant/reset")
+    assert ros_peer.spin_until(lambda: len(rec.states) > 50, timeout=30.0), plant.output()
+    first = rec.states[0]
+    assert first.velocity[0] == pytest.approx(150.0)  # the file's initial engine speed
+    future = client.call_async(Trigger.Request())
+    assert ros_peer.spin_until(future.done, timeout=10.0)
+    assert future.result().success
+    count = len(rec.states)
+    assert ros_peer.spin_until(lambda: len(rec.states) > count + 20, timeout=10.0)
+    stamps = [messages.stamp_ns(m.header.stamp) for m in rec.states]
+    assert all(b > a for a, b in zip(stamps, stamps[1:])), "time must stay monotonic across a reset"
+    launch_at = dict(zip(rec.status_stamps, (s.get("launch") for s in rec.status)))
+    restarted = [m for m in rec.states if launch_at.get(messages.stamp_ns(m.header.stamp)) == "1"]
+    assert restarted and restarted[0].velocity[0] == pytest.approx(150.0)
+    assert restarted[0].velocity[2] == pytest.approx(0.0)
+    assert plant.alive()

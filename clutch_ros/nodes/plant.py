@@ -42,6 +42,8 @@ class PlantNode(Node):
         self.offset_ns = 0
         self.missed_deadlines = 0
         self.deadline_error_us = 0.0
+        self.round_trip_us = float("nan")
+        self.published_at_ns = 0
         self.plant = Driveline(self.physics.values)
         self.sample = self.plant.reset()
 
@@ -51,8 +53,11 @@ class PlantNode(Node):
 
     # -- callbacks -----------------------------------------------------------------
     def _on_command(self, msg: JointState) -> None:
-        reason = self.guard.offer(msg.name, msg.effort, messages.stamp_ns(msg.header.stamp), time.monotonic_ns(),
-                                  newest_ns=self.stamp_ns)
+        now = time.monotonic_ns()
+        stamp = messages.stamp_ns(msg.header.stamp)
+        reason = self.guard.offer(msg.name, msg.effort, stamp, now, newest_ns=self.stamp_ns)
+        if not reason and stamp == self.stamp_ns:
+            self.round_trip_us = (now - self.published_at_ns) * 1e-3
         if reason:
             self.get_logger().warning(f"rejected command: {reason} ({self.guard.rejected_total} so far)",
                                       throttle_duration_sec=1.0)
@@ -78,8 +83,10 @@ class PlantNode(Node):
     def publish(self) -> None:
         s, stamp = self.sample, self.stamp_ns
         header_stamp = messages.time_msg(stamp)
-        self.pub_clock.publish(Clock(clock=header_stamp))
+        # The state goes first: it is what the controller waits for.
+        self.published_at_ns = time.monotonic_ns()
         self.pub_state.publish(messages.joint_state(s, stamp))
+        self.pub_clock.publish(Clock(clock=header_stamp))
         twist = TwistStamped()
         twist.header.stamp, twist.header.frame_id = header_stamp, "base_link"
         twist.twist.linear.x = s.vehicle_speed
@@ -94,6 +101,7 @@ class PlantNode(Node):
             "failsafe_events": guard.failsafe_events, "rejected_commands": guard.rejected_total,
             "clutch_capacity": s.clutch_capacity, "clutch_demand": s.clutch_demand, "launch": self.launch,
             "missed_deadlines": self.missed_deadlines, "deadline_error_us": self.deadline_error_us,
+            "round_trip_us": self.round_trip_us,
         }, level=1 if guard.failsafe or s.stalled else 0,
             message="fail-safe: clutch opening" if guard.failsafe else ("engine stalled" if s.stalled else "")))
 
