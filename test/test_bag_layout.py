@@ -148,3 +148,35 @@ def test_writer_refuses_existing_bags_and_unknown_topics(tmp_path: Path) -> None
             writer.add_topic("/a", "sensor_msgs/msg/JointState")
     with pytest.raises(BagWriteError, match="compression"):
         BagWriter(tmp_path / "third", compression="gzip")
+
+
+def test_foxglove_layout_refers_to_recorded_topics_and_fields() -> None:
+    """Every panel of config/foxglove_layout.json exists, plots a contract topic, and indexes the joints
+    in the order the plant publishes them."""
+    import json
+    import re
+
+    from clutch_ros.topics import JOINTS, TOPICS
+
+    layout = json.loads((Path(__file__).parents[1] / "config" / "foxglove_layout.json").read_text())
+    panels = layout["configById"]
+
+    def leaves(node: object) -> list[str]:
+        if isinstance(node, str):
+            return [node]
+        assert isinstance(node, dict)
+        return leaves(node["first"]) + leaves(node["second"])
+
+    assert sorted(leaves(layout["layout"])) == sorted(panels)
+    names = {t.name for t in TOPICS}
+    labels = {}
+    for panel in panels.values():
+        for entry in panel["paths"]:
+            topic = re.match(r"(/[a-z_/]+?)\.", entry["value"]).group(1)
+            assert topic in names, entry["value"]
+            labels[entry["label"]] = entry["value"]
+    joint = {name: k for k, name in enumerate(JOINTS)}
+    assert labels["w_e engine"].endswith(f".velocity[{joint['engine']}]")
+    assert labels["w_c clutch"].endswith(f".velocity[{joint['clutch']}]")
+    assert labels["T_s shaft"].endswith(f".effort[{joint['wheel']}]")
+    assert labels["T_c demand"] == "/clutch/command.effort[0]"  # commands are named clutch, engine
