@@ -69,17 +69,20 @@ class CommandGuard:
         return sum(self.rejected.values())
 
     def offer(self, names: Sequence[str], efforts: Sequence[float], stamp_ns: int, now_ns: int,
-              *, newest_ns: int | None = None) -> str:
+              *, newest_ns: int | None = None, oldest_ns: int | None = None) -> str:
         """Consider one incoming command; returns ``""`` if accepted, else the reason.
 
         ``newest_ns`` is the stamp of the plant's current sample: a command
-        stamped later than that answers no sample and is rejected.
+        stamped later than that answers no sample and is rejected. A command
+        stamped before ``oldest_ns`` answers a sample too old to act on.
         """
         command, reason = parse_command(names, efforts)
         if command is not None and stamp_ns <= self.latest_stamp_ns:
             command, reason = None, f"stamp {stamp_ns} not newer than the last accepted {self.latest_stamp_ns}"
         if command is not None and newest_ns is not None and stamp_ns > newest_ns:
             command, reason = None, f"stamp {stamp_ns} ahead of the plant sample {newest_ns}"
+        if command is not None and oldest_ns is not None and stamp_ns < oldest_ns:
+            command, reason = None, f"stamp {stamp_ns} too old, before {oldest_ns}"
         if command is None:
             self.rejected[_category(reason)] += 1
             return reason
@@ -104,8 +107,44 @@ class CommandGuard:
 
 def _category(reason: str) -> str:
     """A short, stable key for counting rejections by kind."""
-    for key in ("joint", "efforts", "non-finite", "negative", "beyond", "not newer", "ahead"):
+    for key in ("joint", "efforts", "non-finite", "negative", "beyond", "not newer", "ahead", "too old"):
         if key in reason:
             return {"joint": "missing joint", "efforts": "malformed", "beyond": "out of range",
-                    "not newer": "old or duplicate stamp", "ahead": "future stamp"}.get(key, key)
+                    "not newer": "old or duplicate stamp", "ahead": "future stamp",
+                    "too old": "late command"}.get(key, key)
     return "other"
+
+
+class StampFilter:
+    """Accepts sample stamps that can belong to the running launch.
+
+    A stamp must lie on the sample grid, be newer than the last accepted one,
+    and be at most ``max_jump_ns`` ahead of it, unless nothing was accepted for
+    ``resync_ns`` of wall time (then any grid stamp starts a new sequence). This
+    keeps a stray publisher with wild stamps from hijacking the time line.
+    """
+
+    def __init__(self, sample_ns: int, *, max_jump_ns: int = 1_000_000_000, resync_ns: int = 1_000_000_000) -> None:
+        self.sample_ns = int(sample_ns)
+        self.max_jump_ns = int(max_jump_ns)
+        self.resync_ns = int(resync_ns)
+        self.last_ns: int | None = None
+        self.accepted_at_ns = 0
+        self.rejected = 0
+
+    def check(self, stamp_ns: int, now_ns: int, *, allow_equal: bool = False) -> str:
+        """``""`` if ``stamp_ns`` is plausible (and record it), else the reason."""
+        reason = ""
+        if stamp_ns < 0 or stamp_ns % self.sample_ns:
+            reason = f"stamp {stamp_ns} is not on the {self.sample_ns} ns sample grid"
+        elif self.last_ns is not None and now_ns - self.accepted_at_ns < self.resync_ns:
+            if stamp_ns < self.last_ns or (stamp_ns == self.last_ns and not allow_equal):
+                reason = f"stamp {stamp_ns} is older than {self.last_ns}"
+            elif stamp_ns - self.last_ns > self.max_jump_ns:
+                reason = f"stamp {stamp_ns} jumps more than {self.max_jump_ns * 1e-9:g} s ahead of {self.last_ns}"
+        if reason:
+            self.rejected += 1
+            return reason
+        self.last_ns = stamp_ns
+        self.accepted_at_ns = now_ns
+        return ""

@@ -31,6 +31,10 @@ NODE_ORDER = ("recorder", "reference", "controller", "plant")
 """Start order; the stop order is the reverse, with the plant ending by itself."""
 
 
+LOCKSTEP_COMMAND_TIMEOUT = 1.0
+"""Fail-safe time-out (s, wall clock) the launcher gives a lock-step plant."""
+
+
 class LaunchError(RuntimeError):
     """A node failed; the message names it."""
 
@@ -70,6 +74,10 @@ def node_arguments(args: argparse.Namespace, bag: Path, config: dict[str, object
         common += ["--params-file", str(path)]
     plant = ["-p", f"mode:={args.mode}", "-p", f"duration:={float(args.duration)}",
              "-p", f"plant_model:={args.plant}"]
+    if args.mode == "lockstep":
+        # In lock-step the time-out is wall-clock: a loaded machine must not turn a
+        # slow answer into a fail-safe step and so change the simulated launch.
+        plant += ["-p", f"command_timeout:={LOCKSTEP_COMMAND_TIMEOUT}"]
     if args.mu is not None:
         plant += ["-p", f"clutch_mu:={float(args.mu)}"]
     if args.engine_rpm is not None:

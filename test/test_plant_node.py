@@ -63,10 +63,13 @@ def plant_args(*params: str) -> list[str]:
 
 def run_lockstep(nodes, ros_peer, name: str) -> list[tuple[int, tuple[float, ...], tuple[float, ...]]]:  # type: ignore[no-untyped-def]
     rec = Recorder(ros_peer, answer=feedback_law)
-    plant = nodes.start(*plant_args("mode:=lockstep", "duration:=1.0"), name=name)
+    # A long time-out: on a loaded machine a 50 ms stall of the test process must not
+    # turn into a fail-safe step, which would make the runs differ for a reason other than the plant.
+    plant = nodes.start(*plant_args("mode:=lockstep", "duration:=1.0", "command_timeout:=2.0"), name=name)
     assert ros_peer.spin_until(lambda: not plant.alive(), timeout=60.0), plant.output()
     ros_peer.spin_for(0.3)
     assert plant.wait(5) == 0, plant.output()
+    assert "0 fail-safe events" in plant.output()
     seen: dict[int, JointState] = {}
     for msg in rec.states:
         seen.setdefault(messages.stamp_ns(msg.header.stamp), msg)

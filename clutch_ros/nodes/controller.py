@@ -13,6 +13,7 @@ from sensor_msgs.msg import JointState
 
 from ..control.base import Controller, UnknownStrategyError, make_controller
 from ..control.supervisor import ControllerParams, Supervisor
+from ..failsafe import StampFilter
 from ..params import DrivelineParams, ParameterError
 from ..signals import Measurement, ReferenceSample
 from . import messages
@@ -40,6 +41,9 @@ class ControllerNode(Node):
         self.rejected = 0
         self.answered_ns = -1
         self.launch = 0
+        sample_ns = round(self.physics.values.sample_time * 1e9)
+        self.state_stamps = StampFilter(sample_ns)
+        self.reference_stamps = StampFilter(sample_ns)
         self.references: OrderedDict[int, ReferenceSample] = OrderedDict()
         self.pending: OrderedDict[int, Measurement] = OrderedDict()
         self.pub_command = self.create_publisher(JointState, "/clutch/command", messages.DATA_QOS)
@@ -97,7 +101,9 @@ class ControllerNode(Node):
 
     def _on_reference(self, msg: JointState) -> None:
         ref, reason = messages.reference(msg)
-        if ref is None:
+        if ref is not None:
+            reason = self.reference_stamps.check(ref.stamp_ns, time.monotonic_ns())
+        if reason:
             self._reject(reason)
             return
         self.references[ref.stamp_ns] = ref
@@ -108,7 +114,9 @@ class ControllerNode(Node):
 
     def _on_state(self, msg: JointState) -> None:
         y, reason = messages.measurement(msg)
-        if y is None:
+        if y is not None:
+            reason = self.state_stamps.check(y.stamp_ns, time.monotonic_ns(), allow_equal=True)
+        if reason:
             self._reject(reason)
             return
         if y.stamp_ns <= self.answered_ns:

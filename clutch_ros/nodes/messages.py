@@ -18,6 +18,12 @@ DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
 """QoS of every clutch_ros data topic: reliable, so a lock-step run loses nothing."""
 
 
+SPEED_LIMIT = 2000.0
+"""Largest plausible driveline speed (rad/s); faster states are rejected as garbage."""
+TORQUE_LIMIT = 1e5
+"""Largest plausible driveline torque (Nm)."""
+
+
 def time_msg(stamp_ns: int) -> Time:
     return Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000)
 
@@ -51,6 +57,10 @@ def measurement(msg: JointState) -> tuple[Measurement | None, str]:
         return None, f"malformed joint state ({exc!r})"
     if not y.is_finite():
         return None, "non-finite joint state"
+    speeds = (y.engine_speed, y.clutch_speed, y.wheel_speed)
+    torques = (y.engine_torque, y.clutch_torque, y.shaft_torque)
+    if max(map(abs, speeds)) > SPEED_LIMIT or max(map(abs, torques)) > TORQUE_LIMIT:
+        return None, f"implausible joint state (speeds {speeds}, torques {torques})"
     return y, ""
 
 
@@ -78,6 +88,8 @@ def reference(msg: JointState) -> tuple[ReferenceSample | None, str]:
         return None, f"malformed reference ({exc!r})"
     if not all(math.isfinite(v) for v in (r, d1, d2, d3, launch, pedal)):
         return None, "non-finite reference"
+    if abs(r) > TORQUE_LIMIT or not 0.0 <= pedal <= 1.0 or not 0.0 <= launch <= SPEED_LIMIT:
+        return None, f"implausible reference (r {r!r}, pedal {pedal!r}, launch speed {launch!r})"
     return ReferenceSample(stamp_ns=stamp_ns(msg.header.stamp), r=r, r_d1=d1, r_d2=d2, r_d3=d3,
                            engine_launch_speed=launch, pedal=pedal), ""
 

@@ -55,7 +55,11 @@ class PlantNode(Node):
     def _on_command(self, msg: JointState) -> None:
         now = time.monotonic_ns()
         stamp = messages.stamp_ns(msg.header.stamp)
-        reason = self.guard.offer(msg.name, msg.effort, stamp, now, newest_ns=self.stamp_ns)
+        # Lock-step acts only on the command for the current sample; real time
+        # holds a command for at most the time-out.
+        lockstep = self.settings.values.mode == "lockstep"
+        oldest = self.stamp_ns if lockstep else self.stamp_ns - self.guard.timeout_ns
+        reason = self.guard.offer(msg.name, msg.effort, stamp, now, newest_ns=self.stamp_ns, oldest_ns=oldest)
         if not reason and stamp == self.stamp_ns:
             self.round_trip_us = (now - self.published_at_ns) * 1e-3
         if reason:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import sys
+import time
 from collections.abc import Sequence
 from typing import Any
 
@@ -13,6 +14,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
+from ..failsafe import StampFilter
 from ..params import DrivelineParams
 from ..reference import ReferenceGenerator, ReferenceParams
 from . import messages
@@ -33,6 +35,7 @@ class ReferenceNode(Node):
         self.launch = 0
         self.origin_ns = 0
         self.last_ns: int | None = None
+        self.clock_stamps = StampFilter(self.dt_ns)
         self._rebuild()
         self.pub = self.create_publisher(JointState, "/driveline/reference", messages.DATA_QOS)
         self.create_subscription(Clock, "/clock", self._on_clock, messages.DATA_QOS)
@@ -46,7 +49,8 @@ class ReferenceNode(Node):
     def _on_pedal(self, msg: Float64) -> None:
         if not math.isfinite(msg.data) or not 0.0 <= msg.data <= 1.0:
             self.rejected += 1
-            self.get_logger().warning(f"rejected pedal value {msg.data!r}: must be in [0, 1]",
+            self.get_logger().warning(f"rejected pedal value {msg.data!r}: must be in [0, 1] "
+                                      f"({self.rejected} rejected inputs so far)",
                                       throttle_duration_sec=1.0)
             return
         self.pedal = float(msg.data)
@@ -63,10 +67,12 @@ class ReferenceNode(Node):
 
     def _on_clock(self, msg: Clock) -> None:
         now = messages.stamp_ns(msg.clock)
-        if self.last_ns is not None and now + self.dt_ns <= self.last_ns - self.dt_ns:
-            self.get_logger().warning("clock went backwards: restarting the reference")
-            self.origin_ns, self.last_ns = now, None
-            self.generator.reset()
+        reason = self.clock_stamps.check(now, time.monotonic_ns(), allow_equal=True)
+        if reason:
+            self.rejected += 1
+            self.get_logger().warning(f"rejected clock: {reason} ({self.rejected} rejected inputs so far)",
+                                      throttle_duration_sec=1.0)
+            return
         for stamp in (now, now + self.dt_ns):
             if self.last_ns is None or stamp > self.last_ns:
                 ref = self.generator.sample(stamp - self.origin_ns, pedal=self.pedal)
