@@ -79,10 +79,15 @@ def main() -> int:
     parser.add_argument("--count", type=int, default=100)
     parser.add_argument("--rate", type=float, default=100.0)
     parser.add_argument("--subscribers", type=int, default=1)
+    parser.add_argument("--only", nargs="+", help="publish only these topics")
+    parser.add_argument("--rename", help="publish the (single) --only topic under this name")
     args = parser.parse_args()
     rclpy.init()
-    node = rclpy.create_node("bag_test_publisher")
-    publishers = {name: node.create_publisher(type(msg), name, QOS) for name, msg in messages(0).items()}
+    node = rclpy.create_node("bag_test_publisher_extra" if args.rename else "bag_test_publisher")
+    names = {name: name for name in (args.only or messages(0))}
+    if args.rename:
+        names = {name: args.rename for name in names}
+    publishers = {name: node.create_publisher(type(messages(0)[name]), names[name], QOS) for name in names}
     try:
         while not all(p.get_subscription_count() >= args.subscribers for p in publishers.values()):
             rclpy.spin_once(node, timeout_sec=0.05)
@@ -93,7 +98,8 @@ def main() -> int:
         with open(args.log, "w", buffering=1) as log:
             while args.count == 0 or k < args.count:
                 for name, msg in messages(k).items():
-                    publishers[name].publish(msg)
+                    if name in publishers:
+                        publishers[name].publish(msg)
                 log.write(f"{k} {time.time_ns()}\n")
                 k += 1
                 spin_until(node, start + k * period)  # answers parameter service requests meanwhile

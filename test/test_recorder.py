@@ -86,7 +86,8 @@ def published(log: Path) -> list[tuple[int, int]]:
     return [tuple(map(int, line.split())) for line in lines[:-1] if line]  # the last line may be partial
 
 
-def test_sigint_while_publishing_keeps_every_message_sent_before_it(tmp_path: Path) -> None:
+@pytest.mark.parametrize("stop_signal", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_signal_while_publishing_keeps_every_message_sent_before_it(tmp_path: Path, stop_signal: int) -> None:
     bag = tmp_path / "run"
     recorder = start_recorder(tmp_path, bag)
     pub_log = tmp_path / "published.txt"
@@ -95,7 +96,7 @@ def test_sigint_while_publishing_keeps_every_message_sent_before_it(tmp_path: Pa
         assert wait_until(lambda: pub_log.exists() and len(published(pub_log)) >= 200, timeout=60), \
             (tmp_path / "publisher.log").read_text() + (tmp_path / "recorder.log").read_text()
         signal_ns = time.time_ns()
-        assert stop(recorder) == 0, (tmp_path / "recorder.log").read_text()
+        assert stop(recorder, stop_signal) == 0, (tmp_path / "recorder.log").read_text()
     finally:
         stop(publisher)
         stop(recorder, signal.SIGKILL)
@@ -149,7 +150,44 @@ def test_sigkill_leaves_every_complete_chunk_readable(tmp_path: Path) -> None:
         assert {c.topic: c.msgcount for c in other.connections} == {name: 150 for name in TOPIC_NAMES}
 
 
-def test_bad_parameters_end_with_a_message_not_a_traceback(tmp_path: Path) -> None:
+def test_topics_parameter_removes_and_adds_topics(tmp_path: Path) -> None:
+    bag = tmp_path / "selected"
+    recorder = start_recorder(tmp_path, bag, "-p", 'topics:=["-/driver/pedal", "-/clock", "/extra/pedal"]')
+    pub_log = tmp_path / "published.txt"
+    kept = [name for name in TOPIC_NAMES if name not in ("/driver/pedal", "/clock")]
+    publisher = start([str(PUBLISHER), str(pub_log), "--count", "30", "--only", *kept], tmp_path / "publisher.log")
+    extra = start([str(PUBLISHER), str(tmp_path / "extra.txt"), "--count", "30", "--only", "/driver/pedal",
+                   "--rename", "/extra/pedal"], tmp_path / "extra.log")
+    try:
+        assert publisher.wait(timeout=60) == 0 and extra.wait(timeout=60) == 0, \
+            (tmp_path / "publisher.log").read_text() + (tmp_path / "extra.log").read_text()
+        assert stop(recorder) == 0
+    finally:
+        stop(publisher)
+        stop(extra)
+        stop(recorder, signal.SIGKILL)
+    topics = BagReader(bag).topics()
+    assert "/driver/pedal" not in topics and "/clock" not in topics
+    assert topics["/extra/pedal"].type == "std_msgs/msg/Float64"
+    assert topics["/extra/pedal"].message_count == 30
+    assert topics["/driveline/joint_states"].message_count == 30
+
+
+@pytest.mark.parametrize(("arguments", "needle"), [
+    (["-p", "compression:=gzip"], "is not one of zstd, lz4, none"),
+    (["-p", "chunk_interval:=-1.0"], "chunk_interval"),
+    (["-p", "run_config:=not json"], "run_config"),
+])
+def test_bad_parameters_end_with_a_message_not_a_traceback(tmp_path: Path, arguments: list[str],
+                                                           needle: str) -> None:
+    proc = start(["-m", "clutch_ros", "recorder", "--ros-args", "-p", f"bag:={tmp_path / 'b'}", *arguments],
+                 tmp_path / "bad.log")
+    assert proc.wait(timeout=30) == 2
+    text = (tmp_path / "bad.log").read_text()
+    assert needle in text and "Traceback" not in text
+
+
+def test_existing_bag_is_refused(tmp_path: Path) -> None:
     existing = tmp_path / "exists"
     existing.mkdir()
     (existing / "file").write_text("x")
@@ -157,3 +195,4 @@ def test_bad_parameters_end_with_a_message_not_a_traceback(tmp_path: Path) -> No
     assert proc.wait(timeout=30) == 2
     text = (tmp_path / "bad.log").read_text()
     assert "exists already" in text and "Traceback" not in text
+    assert (existing / "file").read_text() == "x"

@@ -16,6 +16,7 @@ from typing import Any, ClassVar
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterEvent, ParameterType
 from rcl_interfaces.srv import GetParameters, ListParameters
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException, ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter, parameter_value_to_python
@@ -109,6 +110,7 @@ class RecorderNode(Node):
             "run_config": config, "recorder": s.to_dict(), "topics": dict(self.wanted),
             "start_time": dt.datetime.now(dt.timezone.utc).isoformat(), **provenance()})
         self.subscriptions_by_topic: dict[str, Any] = {}
+        self.subscription_qos: dict[str, ReliabilityPolicy] = {}
         self.parameters: dict[str, dict[str, Any]] = {}
         self.parameter_changes: list[dict[str, Any]] = []
         self._queried: set[str] = set()
@@ -136,14 +138,19 @@ class RecorderNode(Node):
             self.wanted.pop(name, None)
             return
         qos = RECEIVE_QOS
-        offered = self.get_publishers_info_by_topic(name)
-        if offered and any(p.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT for p in offered):
+        if self._best_effort_publisher(name):
             qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
 
         def on_message(data: bytes, info: dict[str, Any], topic: str = name, kind: str = type_name) -> None:
             self._record(topic, kind, data, info)
 
         self.subscriptions_by_topic[name] = self.create_subscription(msg_type, name, on_message, qos, raw=True)
+        self.subscription_qos[name] = qos.reliability
+
+    def _best_effort_publisher(self, name: str) -> bool:
+        """A reliable subscription never matches a best-effort publisher; such topics are received best effort."""
+        return any(p.qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+                   for p in self.get_publishers_info_by_topic(name))
 
     def _record(self, topic: str, type_name: str, data: bytes, info: dict[str, Any]) -> None:
         if self.closed:
@@ -168,6 +175,11 @@ class RecorderNode(Node):
             if not type_name and name in types:
                 self.wanted[name] = types[name][0]
                 self._subscribe(name, self.wanted[name])
+            elif (name in self.subscriptions_by_topic and self.subscription_qos[name] == ReliabilityPolicy.RELIABLE
+                  and self._best_effort_publisher(name)):
+                self.get_logger().info(f"{name} has a best-effort publisher: receiving it best effort")
+                self.destroy_subscription(self.subscriptions_by_topic.pop(name))
+                self._subscribe(name, type_name)
         if self.settings.query_parameters:
             for node_name, namespace in self.get_node_names_and_namespaces():
                 full = (namespace.rstrip("/") + "/" + node_name)
@@ -254,7 +266,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             executor.spin_once(timeout_sec=0.05)
     except (KeyboardInterrupt, ExternalShutdownException):
         code = 0
-    except ParameterError as exc:
+    except (ParameterError, InvalidParameterValueException, InvalidParameterTypeException,
+            ParameterException) as exc:
         print(f"recorder: {exc}", file=sys.stderr)
         code = 2
     finally:
