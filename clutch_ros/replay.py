@@ -1,7 +1,8 @@
 """``clutch_ros replay BAG``: republish a bag, or replay its states against a controller.
 
 Republishing sends the recorded serialized messages with their recorded
-timing (``--rate`` scales it, ``--loop`` repeats), on all or some topics
+timing (the receive times; ``--timing stamp`` uses the header stamps, the
+simulation time, instead; ``--rate`` scales it, ``--loop`` repeats), on all or some topics
 (``--topics``, ``--exclude``) and optionally under other names
 (``--remap /from:=/to``). The recorded ``/clock`` is republished like any
 topic; ``--clock HZ`` instead publishes the playback time of the bag on
@@ -188,6 +189,9 @@ def _parser() -> argparse.ArgumentParser:
     play = parser.add_argument_group("republishing")
     play.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1)")
     play.add_argument("--loop", action="store_true", help="play again from the start until interrupted")
+    play.add_argument("--timing", choices=("log", "stamp"), default="log",
+                      help="schedule by receive (log) time, as recorded, or by header stamp, i.e. simulation "
+                           "time (a lock-step run then plays at the speed it simulates)")
     play.add_argument("--topics", nargs="+", metavar="TOPIC", help="replay only these topics")
     play.add_argument("--exclude", nargs="+", default=[], metavar="TOPIC", help="leave these topics out")
     play.add_argument("--remap", nargs="+", default=[], metavar="FROM:=TO", help="publish FROM under the name TO")
@@ -267,26 +271,35 @@ def _republish(args: argparse.Namespace) -> int:
         print(f"clutch_ros replay: {args.bag} is truncated ({reader.problem}); replaying what it holds",
               file=sys.stderr)
 
+    import signal
+
     import rclpy
     from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions
 
     from .nodes.player import PlayerNode
 
-    rclpy.init(args=[sys.argv[0]])
+    def interrupt(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    # SIGINT and SIGTERM end playback between two messages; the context stays valid until shutdown.
+    rclpy.init(args=[sys.argv[0]], signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGINT, interrupt)
+    signal.signal(signal.SIGTERM, interrupt)
     node = None
     try:
         node = PlayerNode(reader, topics=sorted(selected & present), remap=remap, clock_hz=args.clock)
         if args.wait_for_subscribers and not node.wait_for_subscribers(args.wait_for_subscribers, 10.0):
             print("clutch_ros replay: not every topic has a subscriber after 10 s; playing anyway", file=sys.stderr)
         while True:
-            node.play(rate=args.rate)
+            node.play(rate=args.rate, timing=args.timing)
             if not args.loop:
                 break
-        print(f"replay: {node.published} messages from {args.bag}", file=sys.stderr)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         if node is not None:
+            print(f"replay: {node.published} messages from {args.bag}", file=sys.stderr)
             node.destroy_node()
         rclpy.try_shutdown()
     return 0

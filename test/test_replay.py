@@ -258,6 +258,36 @@ def test_clock_from_playback_time(tmp_path: Path) -> None:
     assert clock[0] >= 5_000_000_000 and clock[-1] == 5_000_000_000 + 990_000_000
 
 
+@pytest.mark.ros
+@pytest.mark.slow
+def test_stamp_timing_plays_a_fast_recording_at_simulation_speed(tmp_path: Path) -> None:
+    """Stamps 10 ms apart received 1 ms apart (a lock-step run): --timing stamp spaces them by the stamps."""
+    from sensor_msgs.msg import JointState
+
+    from clutch_ros.bag import BagWriter
+    from clutch_ros.bag.convert import encoder
+
+    encode = encoder("sensor_msgs/msg/JointState")
+    with BagWriter(tmp_path / "fast") as writer:
+        writer.add_topic("/driveline/joint_states", "sensor_msgs/msg/JointState")
+        writer.add_topic("/driver/pedal", "std_msgs/msg/Float64")
+        for k in range(100):
+            stamp = {"sec": 0, "nanosec": 10_000_000 * k}
+            writer.write("/driveline/joint_states", encode({"header": {"stamp": stamp}, "name": ["engine"],
+                                                            "velocity": [float(k)]}), log_time_ns=1_000_000 * k)
+            writer.write("/driver/pedal", encoder("std_msgs/msg/Float64")({"data": 0.5}),
+                         log_time_ns=1_000_000 * k + 1)
+    proc = start_replay(tmp_path, str(tmp_path / "fast"), "--timing", "stamp", "--wait-for-subscribers", "1")
+    try:
+        got = listen({"/driveline/joint_states": JointState}, proc, timeout=30)
+        assert proc.wait(timeout=10) == 0, (tmp_path / "replay.log").read_text()
+    finally:
+        end(proc)
+    states = got["/driveline/joint_states"]
+    assert states.values == [float(k) for k in range(100)]
+    assert states.arrival[-1] - states.arrival[0] == pytest.approx(0.99, abs=0.15)  # not the 0.099 s of log time
+
+
 def test_replay_refuses_unknown_topics(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     bag = write_trace(with_commands(plant_run(n=20), "pi"), tmp_path / "recorded")
     assert replay([str(bag), "--topics", "/nope"]) == 1

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import functools
 import math
+import struct
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -35,7 +36,7 @@ from .writer import BagWriter
 __all__ = [
     "STATE_TOPIC", "COMMAND_TOPIC", "REFERENCE_TOPIC", "ANALYSIS_TOPICS",
     "MissingTopicError", "encoder", "load_trace", "write_trace", "trace_messages", "status_values",
-    "stamp_of", "recover_bag",
+    "stamp_of", "recover_bag", "stamped_types", "cdr_stamp_ns",
 ]
 
 STATE_TOPIC = "/driveline/joint_states"
@@ -164,6 +165,28 @@ def stamp_of(message: Any) -> int:
     """Header stamp of a decoded message in ns (``clock`` for rosgraph_msgs/Clock)."""
     stamp = message.clock if hasattr(message, "clock") else message.header.stamp
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def stamped_types() -> set[str]:
+    """Message types of :data:`TOPICS` whose CDR begins with a stamp (a ``Header`` or a ``Time``)."""
+    result = set()
+    for t in TOPICS:
+        for line in message_definition(t.type).splitlines():
+            words = line.split("#", 1)[0].split()
+            if len(words) >= 2 and "=" not in line:
+                if words[0] in ("std_msgs/Header", "builtin_interfaces/Time", "Header"):
+                    result.add(t.type)
+                break
+    return result
+
+
+def cdr_stamp_ns(data: bytes) -> int | None:
+    """The stamp at the start of a serialized stamped message (ns), or None if the bytes are too short."""
+    if len(data) < 12:
+        return None
+    fmt = "<iI" if data[1] & 1 else ">iI"  # encapsulation: CDR_LE = 0x0001, CDR_BE = 0x0000
+    sec, nanosec = struct.unpack_from(fmt, data, 4)
+    return sec * 1_000_000_000 + nanosec
 
 
 def status_values(message: Any, name: str) -> dict[str, str] | None:

@@ -11,6 +11,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
+from ..bag.convert import cdr_stamp_ns, stamped_types
 from ..bag.reader import BagReader
 from .recorder import get_message
 
@@ -53,6 +54,7 @@ class PlayerNode(Node):
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if all(p.get_subscription_count() >= count for p in self.publishers_by_topic.values()):
+                time.sleep(0.3)  # the subscriber side of a fresh match may not have seen the writer yet
                 return True
             time.sleep(0.02)
         return False
@@ -63,20 +65,40 @@ class PlayerNode(Node):
             msg.clock.sec, msg.clock.nanosec = bag_ns // 1_000_000_000, bag_ns % 1_000_000_000
             self.clock_pub.publish(msg)
 
-    def play(self, *, rate: float) -> None:
-        """Publish every selected message at its recorded log time, scaled by ``1 / rate``."""
-        first = self.reader.start_ns or 0
+    def _schedule(self, timing: str) -> list[tuple[int, Any]]:
+        """(time, message) for every selected message: its log time, or with ``timing="stamp"`` its
+        header stamp (messages without one keep the stamp of the message before them)."""
+        stamped = stamped_types()
+        schedule: list[tuple[int, Any]] = []
+        last = None
+        for message in self.reader.messages(self.topics):
+            when = message.log_time_ns
+            if timing == "stamp":
+                stamp = cdr_stamp_ns(message.data) if message.type in stamped else None
+                when = stamp if stamp is not None else (last if last is not None else 0)
+                last = when
+            schedule.append((when, message))
+        if timing == "stamp":
+            schedule.sort(key=lambda item: item[0])
+        return schedule
+
+    def play(self, *, rate: float, timing: str = "log") -> None:
+        """Publish every selected message at its recorded log time (or header stamp), scaled by ``1 / rate``."""
+        schedule = self._schedule(timing)
+        if not schedule:
+            return
+        first = schedule[0][0]
         start = time.monotonic_ns()
         clock_period = int(1e9 / self.clock_hz) if self.clock_hz > 0 else 0
         next_clock = 0
-        for message in self.reader.messages(self.topics):
-            offset = message.log_time_ns - first
+        for when, message in schedule:
+            offset = when - first
             due = start + int(offset / rate)
             while True:
                 now = time.monotonic_ns()
                 bag_now = first + int((now - start) * rate)
                 if clock_period and now >= next_clock:
-                    self._publish_clock(min(bag_now, message.log_time_ns))
+                    self._publish_clock(min(bag_now, when))
                     next_clock = now + int(clock_period / rate) if rate > 0 else now + clock_period
                 if now >= due:
                     break
@@ -84,4 +106,4 @@ class PlayerNode(Node):
                 time.sleep(max(0.0, (wake - now) * 1e-9))
             self.publishers_by_topic[message.topic].publish(message.data)
             self.published += 1
-        self._publish_clock(self.reader.end_ns or first)
+        self._publish_clock(schedule[-1][0])
