@@ -266,7 +266,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         started = _time.perf_counter()
         trace = simulate(**inputs)
         wall = _time.perf_counter() - started
-    except (ParameterError, OSError, ValueError) as exc:
+    except (ParameterError, OSError, ValueError, ImportError) as exc:
         print(f"clutch_ros sim: {exc}", file=sys.stderr)
         return 2
     metrics = launch_metrics(trace)
