@@ -1,15 +1,18 @@
 from glob import glob
+from pathlib import Path
 
 from setuptools import find_packages, setup
 
 package_name = "clutch_ros"
 node_executables = ["plant", "controller", "reference", "recorder"]
+# colcon --symlink-install runs a symlink of this file from the build directory, where README.md is absent.
+here = Path(__file__).resolve().parent
 
 setup(
     name=package_name,
     version="0.1.0",
     description="Dry-clutch launch control bench for automated manual transmissions on ROS 2",
-    long_description=open("README.md", encoding="utf-8").read(),
+    long_description=(here / "README.md").read_text(encoding="utf-8"),
     long_description_content_type="text/markdown",
     license="Apache-2.0",
     python_requires=">=3.10",
