@@ -10,6 +10,7 @@ import datetime
 import math
 import os
 import signal
+import sys
 
 from launch import LaunchDescription
 from launch.actions import (DeclareLaunchArgument, EmitEvent, ExecuteProcess, LogInfo, OpaqueFunction,
@@ -57,8 +58,10 @@ def _nodes(context):
     def interrupt(action):
         return EmitEvent(event=SignalProcess(signal_number=signal.SIGINT, process_matcher=matches_action(action)))
 
-    analyze = ExecuteProcess(cmd=["clutch_ros", "analyze", bag, "--plot", os.path.join(bag, "launch.png")],
-                             output="screen")
+    # The interpreter running this launch file imports clutch_ros on every install layout; the
+    # 'clutch_ros' console script is not on PATH in a colcon install (it lives in lib/clutch_ros).
+    analyze = ExecuteProcess(cmd=[sys.executable, "-m", "clutch_ros", "analyze", bag,
+                                  "--plot", os.path.join(bag, "launch.png")], output="screen")
     return [
         recorder, reference, control,
         TimerAction(period=2.0, actions=[plant]),
