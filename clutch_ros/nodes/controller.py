@@ -91,13 +91,10 @@ class ControllerNode(Node):
 
     # -- data ------------------------------------------------------------------------------
     def _on_plant_status(self, msg: messages.DiagnosticArray) -> None:
-        for status in msg.status:
-            if status.name != "plant":
-                continue
-            launch = next((kv.value for kv in status.values if kv.key == "launch"), "0")
-            if launch.isdigit() and int(launch) != self.launch:
-                self.launch = int(launch)
-                self.supervisor.reset()
+        launch = messages.launch_counter(msg)
+        if launch is not None and launch != self.launch:
+            self.launch = launch
+            self.supervisor.reset()
 
     def _on_reference(self, msg: JointState) -> None:
         ref, reason = messages.reference(msg)

@@ -110,3 +110,14 @@ def _text(value: object) -> str:
     if isinstance(value, float):
         return repr(value)
     return str(value)
+
+
+def launch_counter(msg: DiagnosticArray) -> int | None:
+    """The plant's ``launch`` counter from a ``/driveline/status`` message, if it carries one."""
+    for status in msg.status:
+        if status.name != "plant" or status.hardware_id != "clutch_ros":
+            continue
+        for kv in status.values:
+            if kv.key == "launch" and kv.value.isdigit() and len(kv.value) < 10:
+                return int(kv.value)
+    return None

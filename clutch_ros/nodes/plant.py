@@ -200,6 +200,7 @@ def _body(node: PlantNode, executor: SingleThreadedExecutor) -> int:
         return 1
     time.sleep(0.3)  # let both sides of every new match settle
     start = time.monotonic()
+    node.get_logger().info(f"launch starts ({node.settings.values.mode}, {node.physics.values.plant_model} plant)")
     if node.settings.values.mode == "lockstep":
         run_lockstep(node, executor)
     else:

@@ -56,14 +56,13 @@ class ReferenceNode(Node):
         self.pedal = float(msg.data)
 
     def _on_status(self, msg: messages.DiagnosticArray) -> None:
-        for status in msg.status:
-            values = {kv.key: kv.value for kv in status.values}
-            if status.name == "plant" and values.get("launch", "0").isdigit() and int(values["launch"]) != self.launch:
-                # A new launch restarts the profile at the plant's current time.
-                self.launch = int(values["launch"])
-                self.origin_ns = messages.stamp_ns(msg.header.stamp)
-                self.last_ns = self.origin_ns - 1
-                self.generator.reset()
+        launch = messages.launch_counter(msg)
+        if launch is not None and launch != self.launch:
+            # A new launch restarts the profile at the plant's current time.
+            self.launch = launch
+            self.origin_ns = messages.stamp_ns(msg.header.stamp)
+            self.last_ns = self.origin_ns - 1
+            self.generator.reset()
 
     def _on_clock(self, msg: Clock) -> None:
         now = messages.stamp_ns(msg.clock)
