@@ -219,11 +219,14 @@ def test_breakaway_when_carried_torque_exceeds_static_capacity():
     np.testing.assert_allclose(abs(after[-1].clutch_torque), after[-1].clutch_capacity, rtol=1e-12)
 
 
+@pytest.mark.parametrize("model", ["reduced", "extended"])
 @pytest.mark.parametrize("ratio", [1.0, 1.2])
 @pytest.mark.parametrize("margin", [+1e-3, -1e-3], ids=["above", "below"])
-def test_no_chatter_at_the_friction_limit(ratio, margin):
+def test_no_chatter_at_the_friction_limit(model, ratio, margin):
     """Hold for seconds with the static capacity a hair above or below the carried torque."""
-    base = DrivelineParams(clutch_mu=0.18, static_friction_ratio=ratio)
+    # no rolling resistance or drag: the grade alone balances the engine torque
+    base = DrivelineParams(clutch_mu=0.18, static_friction_ratio=ratio, plant_model=model,
+                           rolling_resistance=0.0, drag_area=0.0)
     engine_torque = 40.0
     p = base.replace(grade=grade_for(base, engine_torque))
     plant = Driveline(p)
@@ -261,8 +264,9 @@ def test_no_chatter_at_the_friction_limit(ratio, margin):
 
 # -- engine ----------------------------------------------------------------------------------
 
-def test_engine_stalls_when_the_clutch_closes_hard_at_low_speed():
-    p = DrivelineParams()
+@pytest.mark.parametrize("model", ["reduced", "extended"])
+def test_engine_stalls_when_the_clutch_closes_hard_at_low_speed(model):
+    p = DrivelineParams(plant_model=model)
     plant = Driveline(p)
     plant.reset(engine_speed=p.idle_speed)
     samples = run(plant, lambda t: Command(clutch_torque=p.clutch_torque_max, engine_torque=0.0), 300)
@@ -276,9 +280,10 @@ def test_engine_stalls_when_the_clutch_closes_hard_at_low_speed():
     assert [e.kind for e in plant.events if e.kind in ("stall", "engine_stop")] == ["stall", "engine_stop"]
 
 
+@pytest.mark.parametrize("model", ["reduced", "extended"])
 @pytest.mark.parametrize("start_rpm", [600.0, 800.0, 1200.0])
-def test_idle_governor_holds_idle_with_the_clutch_open(start_rpm):
-    p = DrivelineParams()
+def test_idle_governor_holds_idle_with_the_clutch_open(model, start_rpm):
+    p = DrivelineParams(plant_model=model)
     plant = Driveline(p)
     plant.reset(engine_speed=start_rpm * RPM)
     samples = run(plant, lambda t: Command(clutch_torque=0.0, engine_torque=0.0), 400)
@@ -406,3 +411,48 @@ def test_yaml_and_mapping_give_the_same_parameters(tmp_path):
     a, b = Driveline(from_yaml), Driveline(from_dict)
     a.reset(), b.reset()
     assert run(a, open_loop_profile, 20) == run(b, open_loop_profile, 20)
+
+
+# -- extended model --------------------------------------------------------------------------
+
+def test_extended_converges_with_the_substep():
+    p = DrivelineParams(plant_model="extended")
+    results = []
+    for substeps in (10, 40):
+        plant = Driveline(p, substeps=substeps)
+        plant.reset()
+        samples = run(plant, open_loop_profile, 150)
+        results.append(np.array([[s.engine_speed, s.clutch_speed, s.disc_speed, s.wheel_speed, s.shaft_torque,
+                                  s.vehicle_speed, s.tyre_slip, s.damper_twist] for s in samples]))
+    coarse, fine = results
+    scale = np.abs(fine).max(axis=0)
+    np.testing.assert_allclose(coarse / scale, fine / scale, atol=1e-3)
+
+
+def test_extended_tends_to_the_reduced_model_when_stiff():
+    """Stiff damper, light disc, stiff and grippy tyre, no road loads: the extended plant is the reduced one."""
+    stiff = DrivelineParams(plant_model="extended", damper_stiffness_1=1e5, damper_stiffness_2=1e5,
+                            disc_inertia=1e-3, tyre_b=100.0, tyre_d=3.0, tyre_relaxation_length=0.01,
+                            rolling_resistance=0.0, drag_area=0.0)
+    i = stiff.gear_ratio
+    reduced = DrivelineParams(driveline_inertia=stiff.driveline_inertia + stiff.disc_inertia * i**2)
+    a, b = Driveline(stiff, substeps=100), Driveline(reduced)
+    a.reset(), b.reset()
+    ext = run(a, open_loop_profile, 140)
+    red = run(b, open_loop_profile, 140)
+    for name in ("engine_speed", "clutch_speed", "wheel_speed", "vehicle_speed", "shaft_torque"):
+        x = np.array([getattr(s, name) for s in ext])
+        y = np.array([getattr(s, name) for s in red])
+        np.testing.assert_allclose(x, y, atol=0.01 * np.abs(y).max(), err_msg=name)
+    lock_ext = [e.time for e in a.events if e.kind == "lock"][0]
+    lock_red = [e.time for e in b.events if e.kind == "lock"][0]
+    assert abs(lock_ext - lock_red) < 2e-3
+
+
+def test_extended_vehicle_at_rest_stays_at_rest():
+    p = DrivelineParams(plant_model="extended")
+    plant = Driveline(p)
+    plant.reset(engine_speed=p.idle_speed)
+    samples = run(plant, lambda t: Command(clutch_torque=0.0, engine_torque=0.0), 200)
+    for s in samples:
+        assert abs(s.vehicle_speed) < 1e-9 and abs(s.wheel_speed) < 1e-9 and abs(s.tyre_slip) < 1e-9
