@@ -83,6 +83,10 @@ class Feedforward:
         u1 = self.c2 * r2 + self.c1 * r1 + self.c0 * r
         return 0.0, r1 * self.inv_k, r, x4, u1, self.tau * x4_d1 + x4
 
+    def clutch_torque_rate(self, r1: float, r2: float, r3: float) -> float:
+        """Time derivative of ``u1_ref`` (Nm/s) from the first three derivatives of r."""
+        return self.c2 * r3 + self.c1 * r2 + self.c0 * r1
+
     def sample(self, ref: ReferenceSample) -> FeedforwardSample:
         """Arrays of the reference state, its derivative and the reference input for ``ref``."""
         r, r1, r2, r3 = ref.r, ref.r_d1, ref.r_d2, ref.r_d3
