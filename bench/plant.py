@@ -1,0 +1,146 @@
+"""Benchmark: how fast is the driveline plant?
+
+Sections, each a function that returns a dict of figures; ``main()`` runs the
+chosen ones and merges their results into ``bench/results/plant.json`` (other
+sections already in the file are kept):
+
+* ``core``: the plant core without ROS. The step time (median and p99 in us
+  per 10 ms sample) of the reduced and the extended model over the open-loop
+  launch, and the headless speed of a whole 3 s open-loop launch (reset, command
+  profile and 300 steps) as a multiple of real time, median of several runs.
+  Target: the reduced core at >= 300x real time.
+
+    python bench/plant.py                    # every section
+    python bench/plant.py --sections core --runs 30
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:  # run as a script from a checkout
+    sys.path.insert(0, str(ROOT))
+
+from clutch_ros.driveline import Driveline, open_loop_profile  # noqa: E402
+from clutch_ros.params import DrivelineParams  # noqa: E402
+
+RESULTS = ROOT / "bench" / "results" / "plant.json"
+LAUNCH_DURATION = 3.0  # s
+REAL_TIME_TARGET = 300.0
+
+
+def _launch_step_times(model: str, runs: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-step times (ns) of ``runs`` open-loop launches, and each launch's wall time (s)."""
+    p = DrivelineParams(plant_model=model)
+    plant = Driveline(p)
+    n = round(LAUNCH_DURATION / p.sample_time)
+    clock = time.perf_counter_ns
+    steps = np.empty((runs, n), dtype=np.int64)
+    walls = np.empty(runs)
+    for r in range(runs):
+        start = clock()
+        s = plant.reset()
+        for k in range(n):
+            command = open_loop_profile(s.time)
+            t0 = clock()
+            s = plant.step(command)
+            steps[r, k] = clock() - t0
+        walls[r] = (clock() - start) * 1e-9
+    assert s.locked, f"the {model} open-loop launch did not lock up"
+    return steps, walls
+
+
+def _headless_launch_walls(model: str, runs: int) -> np.ndarray:
+    """Wall time (s) of whole 3 s launches without per-step timing: reset, profile, steps."""
+    p = DrivelineParams(plant_model=model)
+    plant = Driveline(p)
+    n = round(LAUNCH_DURATION / p.sample_time)
+    walls = np.empty(runs)
+    for r in range(runs):
+        start = time.perf_counter()
+        s = plant.reset()
+        for _ in range(n):
+            s = plant.step(open_loop_profile(s.time))
+        walls[r] = time.perf_counter() - start
+    return walls
+
+
+def section_core(*, runs: int = 20) -> dict[str, Any]:
+    """Step time and headless launch speed of the reduced and the extended core."""
+    out: dict[str, Any] = {"launch_duration_s": LAUNCH_DURATION, "runs": runs,
+                           "real_time_target": REAL_TIME_TARGET}
+    for model in ("reduced", "extended"):
+        model_runs = runs if model == "reduced" else max(3, runs // 4)
+        _headless_launch_walls(model, 2)  # warm up
+        steps, _ = _launch_step_times(model, model_runs)
+        walls = _headless_launch_walls(model, model_runs)
+        median_wall = float(np.median(walls))
+        out[model] = {
+            "step_median_us": float(np.median(steps) * 1e-3),
+            "step_p99_us": float(np.percentile(steps, 99) * 1e-3),
+            "step_max_us": float(steps.max() * 1e-3),
+            "launch_median_ms": median_wall * 1e3,
+            "launch_min_ms": float(walls.min()) * 1e3,
+            "real_time_factor_median": LAUNCH_DURATION / median_wall,
+            "real_time_factor_best": LAUNCH_DURATION / float(walls.min()),
+            "runs": model_runs,
+        }
+    out["reduced_meets_target"] = out["reduced"]["real_time_factor_median"] >= REAL_TIME_TARGET
+    return out
+
+
+def print_core(result: dict[str, Any]) -> None:
+    print(f"core: 3 s open-loop launch, median of {result['runs']} runs (extended: fewer)")
+    for model in ("reduced", "extended"):
+        r = result[model]
+        print(f"  {model:9s} step {r['step_median_us']:7.1f} us median, {r['step_p99_us']:7.1f} us p99 per "
+              f"10 ms sample; launch {r['launch_median_ms']:7.2f} ms = {r['real_time_factor_median']:6.0f}x "
+              f"real time (best {r['real_time_factor_best']:.0f}x)")
+    ratio = result["extended"]["step_median_us"] / result["reduced"]["step_median_us"]
+    verdict = "meets" if result["reduced_meets_target"] else "MISSES"
+    print(f"  extended/reduced step time ratio {ratio:.1f}; reduced {verdict} the "
+          f"{result['real_time_target']:.0f}x target")
+
+
+SECTIONS: dict[str, tuple[Callable[..., dict[str, Any]], Callable[[dict[str, Any]], None]]] = {
+    "core": (section_core, print_core),
+}
+"""name -> (run, print); a new section adds one entry here."""
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sections", nargs="+", choices=list(SECTIONS), default=list(SECTIONS))
+    parser.add_argument("--runs", type=int, default=20, help="launches per measurement (core section)")
+    parser.add_argument("--out", type=Path, default=RESULTS, help=f"JSON file to merge into (default {RESULTS})")
+    args = parser.parse_args(argv)
+
+    merged: dict[str, Any] = {}
+    if args.out.exists():
+        merged = json.loads(args.out.read_text())
+    merged["machine"] = {"python": platform.python_version(), "processor": platform.processor() or platform.machine(),
+                         "system": platform.platform()}
+    for name in args.sections:
+        run, show = SECTIONS[name]
+        result = run(runs=args.runs)
+        result["measured_at"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+        show(result)
+        merged[name] = result
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(merged, indent=2) + "\n")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
