@@ -7,7 +7,7 @@ controller and reference stop, then the recorder, and the bag is analysed
 """
 
 import datetime
-import math
+import json
 import os
 import signal
 import sys
@@ -22,8 +22,14 @@ from launch.events.matchers import matches_action
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
+from clutch_ros import __version__
+from clutch_ros.control.base import strategy_names
+from clutch_ros.launcher import LOCKSTEP_COMMAND_TIMEOUT
+from clutch_ros.params import RPM
+
 ARGUMENTS = {
-    "controller": ("pwlq", "pwlq | pwlq_paper | pwlq_integral | empc | mpc | pi"),
+    "controller": ("pwlq", " | ".join(strategy_names() + ["open_loop"])
+                   + " (open_loop: fixed clutch profile, no controller node)"),
     "duration": ("3.0", "simulated launch duration (s)"),
     "bag": ("", "bag directory (default bags/<time>_<controller>)"),
     "mu": ("", "true clutch friction coefficient (default from the parameters)"),
@@ -37,17 +43,26 @@ ARGUMENTS = {
 def _nodes(context):
     value = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
     controller = value["controller"]
+    open_loop = controller == "open_loop"
     bag = value["bag"] or os.path.join(
         "bags", datetime.datetime.now().strftime("%Y%m%d_%H%M%S") + "_" + controller)
     files = [value["params_file"]] if value["params_file"] else []
-    plant_params = {"mode": value["mode"], "duration": float(value["duration"]),
-                    "plant_model": value["plant"], "wait_for_subscribers": 2}
-    if value["mu"]:
-        plant_params["clutch_mu"] = float(value["mu"])
-    if value["engine_rpm"]:
-        plant_params["initial_engine_speed"] = float(value["engine_rpm"]) * 2.0 * math.pi / 60.0
+    mu = float(value["mu"]) if value["mu"] else None
+    engine_rpm = float(value["engine_rpm"]) if value["engine_rpm"] else None
+    # The same parameters and run configuration as 'clutch_ros launch' (clutch_ros/launcher.py).
+    plant_params = {"mode": value["mode"], "duration": float(value["duration"]), "plant_model": value["plant"],
+                    "open_loop": open_loop, "wait_for_subscribers": 1 if open_loop else 2}
+    if value["mode"] == "lockstep":
+        plant_params["command_timeout"] = LOCKSTEP_COMMAND_TIMEOUT
+    if mu is not None:
+        plant_params["clutch_mu"] = mu
+    if engine_rpm is not None:
+        plant_params["initial_engine_speed"] = engine_rpm * RPM
+    run_config = {"controller": controller, "duration": float(value["duration"]), "mu": mu,
+                  "plant": value["plant"], "mode": value["mode"], "engine_rpm": engine_rpm,
+                  "params_files": files, "version": __version__}
     recorder = Node(package="clutch_ros", executable="recorder", name="recorder", output="screen",
-                    parameters=files + [{"bag": bag, "run_config": str(value)}])
+                    parameters=files + [{"bag": bag, "run_config": json.dumps(run_config)}])
     reference = Node(package="clutch_ros", executable="reference", name="reference", output="screen",
                      parameters=files)
     control = Node(package="clutch_ros", executable="controller", name="controller", output="screen",
@@ -62,12 +77,12 @@ def _nodes(context):
     # 'clutch_ros' console script is not on PATH in a colcon install (it lives in lib/clutch_ros).
     analyze = ExecuteProcess(cmd=[sys.executable, "-m", "clutch_ros", "analyze", bag,
                                   "--plot", os.path.join(bag, "launch.png")], output="screen")
-    return [
-        recorder, reference, control,
+    nodes = [recorder, reference] if open_loop else [recorder, reference, control]
+    return nodes + [
         TimerAction(period=2.0, actions=[plant]),
         RegisterEventHandler(OnProcessExit(target_action=plant, on_exit=[
             LogInfo(msg="launch finished; stopping the nodes"),
-            interrupt(control), interrupt(reference),
+            *[interrupt(node) for node in reversed(nodes[1:])],
             TimerAction(period=0.5, actions=[interrupt(recorder)]),
         ])),
         RegisterEventHandler(OnProcessExit(target_action=recorder, on_exit=[analyze])),
