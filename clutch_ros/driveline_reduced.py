@@ -318,7 +318,8 @@ class ReducedDriveline:
             if self._margin_violated(self.x):
                 tc = self._stuck_torque(self.x)
                 self.clutch = SLIP_POSITIVE if tc > 0.0 else SLIP_NEGATIVE
-        self._near = True
+        self._near = self._near_boundary(self.x)
+        self._power: tuple[float, ...] | None = None  # power flows at the current state, once known
         self._work = [0.0] * 5  # engine, clutch, damping, road, engine friction
         self._energy0 = self._stored(self.x)
         self._sample = self._make_sample()
@@ -348,6 +349,15 @@ class ReducedDriveline:
     def _friction(self) -> float:
         return -self.p.engine_friction if self.engine != RUNNING else 0.0
 
+    def _near_boundary(self, x: Sequence[float]) -> bool:
+        """Whether a guard of the current mode is within its near band at ``x``."""
+        if self.engine == STALLED and x[W_E] < self.near_speed:
+            return True
+        if self.clutch == STICK:
+            return self._static_gain * x[CAP] + self.tolerance - abs(self._stuck_torque(x)) < self.near_torque
+        sigma = (x[W_E] if self.engine != STOPPED else 0.0) - x[W_C]
+        return _slip_sign(self.clutch) * sigma < self.near_speed
+
     def _stuck_torque(self, x: Sequence[float]) -> float:
         return stuck_clutch_torque(x[W_C], x[W_V], x[T_S], engine_torque=x[T_E] + self._friction(),
                                    engine_stopped=self.engine == STOPPED, p=self.p)
@@ -372,19 +382,16 @@ class ReducedDriveline:
                 self.load * x[W_V], -self._friction() * w_e)
 
     def _make_sample(self) -> PlantSample:
-        p, x = self.p, self.x
-        w_v = x[W_V]
-        tc = self._clutch_torque(x)
-        dw_v = (x[T_S] + p.shaft_damping * (x[W_C] / p.gear_ratio - w_v) - self.load) / p.vehicle_inertia
-        return PlantSample(
-            stamp_ns=self.k * self.dt_ns, engine_speed=x[W_E], clutch_speed=x[W_C], wheel_speed=w_v,
-            engine_angle=x[TH_E], clutch_angle=x[TH_C],
-            wheel_angle=x[TH_C] / p.gear_ratio - x[T_S] / p.shaft_stiffness,
-            engine_torque=x[T_E], clutch_torque=tc, shaft_torque=x[T_S],
-            clutch_capacity=self._gain * x[CAP], clutch_demand=x[DEM],
-            vehicle_speed=w_v * p.wheel_radius, vehicle_accel=dw_v * p.wheel_radius,
-            locked=self.clutch == STICK, stalled=self.stalled, disc_speed=x[W_C],
-            vehicle_position=(x[TH_C] / p.gear_ratio - x[T_S] / p.shaft_stiffness) * p.wheel_radius)
+        p = self.p
+        w_e, w_c, w_v, T_s, th_e, th_c, T_e, cap, dem = self.x
+        i, R = p.gear_ratio, p.wheel_radius
+        wheel_angle = th_c / i - T_s / p.shaft_stiffness
+        dw_v = (T_s + p.shaft_damping * (w_c / i - w_v) - self.load) / p.vehicle_inertia
+        # positional, in field order: stamp, speeds, angles, torques, capacity, demand, vehicle, flags,
+        # damper twist, disc speed, tyre slip, position
+        return PlantSample(self.k * self.dt_ns, w_e, w_c, w_v, th_e, th_c, wheel_angle, T_e,
+                           self._clutch_torque(self.x), T_s, self._gain * cap, dem, w_v * R, dw_v * R,
+                           self.clutch == STICK, self.stalled, 0.0, w_c, 0.0, wheel_angle * R)
 
     # -- stepping --------------------------------------------------------------------------
     def step(self, command: Command) -> PlantSample:
@@ -412,7 +419,7 @@ class ReducedDriveline:
         work = self._work
         tolerance = self.tolerance
         w_e, w_c, w_v, T_s, th_e, th_c, T_e, cap, dem = self.x
-        power = self._powers(self.x)
+        power = self._power if self._power is not None else self._powers(self.x)
         near_torque, near_speed = self.near_torque, self.near_speed
         mode = None
         for j in range(self.substeps):
@@ -478,6 +485,7 @@ class ReducedDriveline:
             power = end
             self.x = [w_e, w_c, w_v, T_s, th_e, th_c, T_e, cap, dem]
         self.x[DEM] = next_demand
+        self._power = power
         self.k += 1
         self._sample = self._make_sample()
         return self._sample
@@ -495,6 +503,7 @@ class ReducedDriveline:
     def _stall(self) -> None:
         self.stalled = True
         self._near = True
+        self._power = None
         self.x[T_E] = 0.0
         self._event(self.k * self.dt, "stall", self._clutch_torque(self.x), self._gain * self.x[CAP])
         self.engine = STALLED if self.x[W_E] > 0.0 else STOPPED
