@@ -1,0 +1,280 @@
+"""ROS stack benchmark: lock-step speed through four processes, and a real-time soak.
+
+Run from the repository root:
+
+    python bench/ros.py                       # lock-step 3 x 20 s, real-time soak 600 s
+    python bench/ros.py --soak 20 --lockstep-runs 1 --out /tmp/ros.json   # the short CI version
+
+Lock-step: recorder, reference, controller and plant as separate processes; the
+plant's own wall-clock time for the launch gives the speed as a multiple of real
+time (median of the runs).
+
+Real time: the same four processes with the plant on its 100 Hz deadline loop,
+and, in the same run, a minimal rclpy echo node that this process pings at
+100 Hz. Reported: the plant's state-to-command round trip (p50, p99) against the
+echo round trip, the plant's period error (lateness of each sample against its
+absolute deadline, p50/p99/max), missed deadlines, fail-safe events, and the
+resident memory growth of each node between the end of the warm-up and the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import random
+import re
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "bench" / "results" / "ros.json"
+
+
+def environment() -> dict[str, str]:
+    env = os.environ.copy()
+    env.setdefault("ROS_DOMAIN_ID", str(random.randint(30, 200)))
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+    env.setdefault("ROS_LOG_DIR", tempfile.mkdtemp(prefix="clutch_ros_bench_log_"))
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    return env
+
+
+class Procs:
+    def __init__(self, env: dict[str, str], log_dir: Path) -> None:
+        self.env, self.log_dir = env, log_dir
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+
+    def start(self, name: str, *args: str, module: bool = True) -> subprocess.Popen[bytes]:
+        cmd = [sys.executable, "-m", "clutch_ros", *args] if module else [sys.executable, *args]
+        with open(self.log_dir / f"{name}.log", "wb") as log:
+            self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=self.env,
+                                                start_new_session=True, cwd=ROOT)
+        return self.procs[name]
+
+    def log(self, name: str) -> str:
+        return (self.log_dir / f"{name}.log").read_text(errors="replace")
+
+    def stop_all(self) -> None:
+        for proc in reversed(list(self.procs.values())):
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+                try:
+                    proc.wait(timeout=15)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
+
+
+def rss_kib(pid: int) -> int:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1])
+    return 0
+
+
+def wait_for_nodes(node, names: set[str], timeout: float = 60.0) -> None:  # type: ignore[no-untyped-def]
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if names <= set(node.get_node_names()):
+            return
+        time.sleep(0.1)
+    raise RuntimeError(f"nodes {sorted(names - set(node.get_node_names()))} did not start")
+
+
+def lockstep_run(env: dict[str, str], controller: str, duration: float) -> float:
+    """Real-time factor of one lock-step launch through the four processes."""
+    log_dir = Path(tempfile.mkdtemp(prefix="clutch_ros_bench_"))
+    procs = Procs(env, log_dir)
+    try:
+        procs.start("recorder", "recorder", "--ros-args", "-p", f"bag:={log_dir / 'bag'}")
+        procs.start("reference", "reference")
+        procs.start("controller", "controller", "--ros-args", "-p", f"strategy:={controller}")
+        time.sleep(1.0)
+        plant = procs.start("plant", "plant", "--ros-args", "-p", "mode:=lockstep", "-p", f"duration:={duration}",
+                            "-p", "wait_for_subscribers:=2", "-p", "command_timeout:=1.0")
+        plant.wait(timeout=120 + 20 * duration)
+        match = re.search(r"after ([0-9.]+) s wall clock", procs.log("plant"))
+        if plant.returncode != 0 or match is None:
+            raise RuntimeError(f"lock-step plant failed:\n{procs.log('plant')}")
+        return duration / float(match.group(1))
+    finally:
+        procs.stop_all()
+
+
+def echo_main() -> int:
+    """A minimal rclpy echo node: /bench/ping back on /bench/pong, nothing else."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from sensor_msgs.msg import JointState
+
+    from clutch_ros.nodes.messages import DATA_QOS
+
+    rclpy.init()
+    node = rclpy.create_node("bench_echo")
+    pub = node.create_publisher(JointState, "/bench/pong", DATA_QOS)
+    node.create_subscription(JointState, "/bench/ping", pub.publish, DATA_QOS)
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def percentiles(values: list[float] | np.ndarray) -> dict[str, float]:
+    a = np.asarray(values, dtype=float)
+    a = a[np.isfinite(a)]
+    if a.size == 0:
+        return {"n": 0}
+    return {"n": int(a.size), "p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
+            "max": float(a.max())}
+
+
+def soak(env: dict[str, str], controller: str, seconds: float, warmup: float = 10.0) -> dict[str, object]:
+    """Real-time stack for ``seconds`` of wall time, with an echo node pinged in the same run."""
+    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION",
+                                           "ROS_LOG_DIR")})
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import JointState
+
+    from clutch_ros.nodes.messages import DATA_QOS
+
+    log_dir = Path(tempfile.mkdtemp(prefix="clutch_ros_bench_"))
+    procs = Procs(env, log_dir)
+    rclpy.init()
+    node = rclpy.create_node("bench_probe")
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    status: list[dict[str, str]] = []
+    node.create_subscription(DiagnosticArray, "/driveline/status",
+                             lambda m: status.append({kv.key: kv.value for kv in m.status[0].values}), DATA_QOS)
+    sent: dict[int, int] = {}
+    echo_rtt: list[float] = []
+
+    def on_pong(msg: JointState) -> None:
+        key = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        if key in sent:
+            echo_rtt.append((time.monotonic_ns() - sent.pop(key)) * 1e-3)
+
+    ping = node.create_publisher(JointState, "/bench/ping", DATA_QOS)
+    node.create_subscription(JointState, "/bench/pong", on_pong, DATA_QOS)
+    rss: dict[str, tuple[int, int]] = {}
+    try:
+        procs.start("echo", str(Path(__file__).resolve()), "--echo", module=False)
+        procs.start("recorder", "recorder", "--ros-args", "-p", f"bag:={log_dir / 'bag'}")
+        procs.start("reference", "reference")
+        procs.start("controller", "controller", "--ros-args", "-p", f"strategy:={controller}")
+        wait_for_nodes(node, {"bench_echo", "recorder", "reference", "controller"})
+        plant = procs.start("plant", "plant", "--ros-args", "-p", "mode:=realtime",
+                            "-p", f"duration:={seconds + warmup}", "-p", "wait_for_subscribers:=2")
+        while not status:
+            executor.spin_once(timeout_sec=0.05)
+            if plant.poll() is not None:
+                raise RuntimeError(procs.log("plant"))
+        start = time.monotonic()
+        next_ping = time.monotonic_ns()
+        warm = False
+        counter = 0
+        while plant.poll() is None:
+            now = time.monotonic_ns()
+            if now >= next_ping:
+                counter += 1
+                msg = JointState()
+                msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(counter, 1_000_000_000)
+                msg.name, msg.velocity = ["ping"], [float(counter)]
+                sent[counter] = time.monotonic_ns()
+                ping.publish(msg)
+                next_ping += 10_000_000
+            executor.spin_once(timeout_sec=max(0.0, (next_ping - time.monotonic_ns()) * 1e-9))
+            if not warm and time.monotonic() - start > warmup:
+                warm = True
+                warm_status = len(status)
+                warm_echo = len(echo_rtt)
+                rss = {name: (rss_kib(p.pid), 0) for name, p in procs.procs.items() if p.poll() is None}
+            if warm and time.monotonic() - start > warmup + seconds - 1.0 and all(v[1] == 0 for v in rss.values()):
+                rss = {name: (before, rss_kib(procs.procs[name].pid)) for name, (before, _) in rss.items()}
+        end_spin = time.monotonic() + 0.5
+        while time.monotonic() < end_spin:
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        procs.stop_all()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    measured = status[warm_status:]
+    rtt = [float(s["round_trip_us"]) for s in measured]
+    lateness = [float(s["deadline_error_us"]) for s in measured]
+    rtt_stats, echo_stats = percentiles(rtt), percentiles(echo_rtt[warm_echo:])
+    last = status[-1]
+    return {
+        "seconds": seconds,
+        "samples": len(measured),
+        "round_trip_us": rtt_stats,
+        "echo_round_trip_us": echo_stats,
+        "round_trip_p99_over_echo_p99": rtt_stats.get("p99", float("nan")) / echo_stats.get("p99", float("nan")),
+        "round_trip_p50_over_echo_p50": rtt_stats.get("p50", float("nan")) / echo_stats.get("p50", float("nan")),
+        "period_error_us": percentiles(lateness),
+        "missed_deadlines": int(last["missed_deadlines"]),
+        "failsafe_events": int(last["failsafe_events"]),
+        "rejected_commands": int(last["rejected_commands"]),
+        "rss_growth_kib": {name: after - before for name, (before, after) in rss.items()},
+        "rss_kib_end": {name: after for name, (_, after) in rss.items()},
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--controller", default="pwlq")
+    parser.add_argument("--lockstep-duration", type=float, default=20.0)
+    parser.add_argument("--lockstep-runs", type=int, default=3)
+    parser.add_argument("--soak", type=float, default=600.0, help="real-time soak length in s (0 skips it)")
+    parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument("--echo", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.echo:
+        return echo_main()
+    env = environment()
+    result: dict[str, object] = {
+        "date": time.strftime("%Y-%m-%d"), "machine": f"{platform.machine()}, {os.cpu_count()} cores",
+        "load_average_start": os.getloadavg(), "controller": args.controller,
+    }
+    if args.lockstep_runs > 0:
+        factors = [lockstep_run(env, args.controller, args.lockstep_duration) for _ in range(args.lockstep_runs)]
+        result["lockstep"] = {"duration_s": args.lockstep_duration, "runs": factors,
+                              "real_time_factor_median": statistics.median(factors)}
+        print(f"lock-step through 4 processes: {statistics.median(factors):.1f}x real time "
+              f"(runs {', '.join(f'{f:.1f}' for f in factors)})")
+    if args.soak > 0:
+        result["realtime"] = soak(env, args.controller, args.soak)
+        rt = result["realtime"]
+        print(f"real time, {args.soak:.0f} s: round trip p50 {rt['round_trip_us'].get('p50', float('nan')):.0f} us, "
+              f"p99 {rt['round_trip_us'].get('p99', float('nan')):.0f} us; echo p50 "
+              f"{rt['echo_round_trip_us'].get('p50', float('nan')):.0f} us, p99 "
+              f"{rt['echo_round_trip_us'].get('p99', float('nan')):.0f} us; p99 ratio "
+              f"{rt['round_trip_p99_over_echo_p99']:.2f}")
+        print(f"  period error p50 {rt['period_error_us'].get('p50', float('nan')):.0f} us, p99 "
+              f"{rt['period_error_us'].get('p99', float('nan')):.0f} us, max {rt['period_error_us'].get('max', float('nan')):.0f} us; "
+              f"missed deadlines {rt['missed_deadlines']}; fail-safe events {rt['failsafe_events']}")
+        print(f"  RSS growth (KiB): {rt['rss_growth_kib']}")
+    result["load_average_end"] = os.getloadavg()
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

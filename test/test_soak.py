@@ -1,0 +1,31 @@
+"""The 20-second version of the real-time soak benchmark (bench/ros.py), through the real nodes."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+
+def test_realtime_stack_holds_its_deadlines_for_20_s(tmp_path):
+    out = tmp_path / "ros.json"
+    env = os.environ.copy()
+    env["PYTHONPATH"] = str(ROOT)
+    run = subprocess.run([sys.executable, str(ROOT / "bench" / "ros.py"), "--controller", "pi",
+                          "--lockstep-runs", "0", "--soak", "20", "--out", str(out)],
+                         capture_output=True, text=True, env=env, timeout=240, cwd=ROOT)
+    assert run.returncode == 0, run.stdout + run.stderr
+    rt = json.loads(out.read_text())["realtime"]
+    assert rt["samples"] >= 1900
+    assert rt["failsafe_events"] == 0 and rt["rejected_commands"] == 0
+    assert rt["period_error_us"]["p50"] < 200.0
+    assert rt["missed_deadlines"] <= 0.01 * rt["samples"]
+    assert rt["round_trip_us"]["n"] >= 1900 and rt["echo_round_trip_us"]["n"] >= 1900
+    for node, growth in rt["rss_growth_kib"].items():
+        assert growth < 4096, (node, growth)
