@@ -310,3 +310,11 @@ class PlantNodeParams(ParamsBase):
                                      lo=0, hi=100)
     start_timeout: float = spec(60.0, "longest wait for subscribers and the controller before giving up",
                                 unit="s", lo=0.0, hi=3600.0)
+    disturbance_start: float = spec(0.0, "time from which the torque disturbance acts on the applied command",
+                                    unit="s", lo=0.0, hi=86400.0)
+    disturbance_duration: float = spec(0.0, "how long the torque disturbance acts; 0 keeps it to the end",
+                                       unit="s", lo=0.0, hi=86400.0)
+    disturbance_engine_torque: float = spec(0.0, "offset added to the engine torque request the plant applies",
+                                            unit="Nm", lo=-500.0, hi=500.0)
+    disturbance_clutch_torque: float = spec(0.0, "offset added to the clutch torque demand the plant applies "
+                                            "(the result stays >= 0)", unit="Nm", lo=-500.0, hi=500.0)

@@ -54,3 +54,7 @@ plant:
     open_loop: false
     wait_for_subscribers: 1
     start_timeout: 60.0
+    disturbance_start: 0.0
+    disturbance_duration: 0.0
+    disturbance_engine_torque: 0.0
+    disturbance_clutch_torque: 0.0

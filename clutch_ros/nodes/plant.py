@@ -17,9 +17,19 @@ from std_srvs.srv import Trigger
 from ..driveline import Driveline, open_loop_profile
 from ..failsafe import CommandGuard
 from ..params import DrivelineParams, PlantNodeParams
+from ..sim import StepDisturbance
 from . import messages
 from .ros_params import ParameterSet
 from .runner import run_node
+
+
+def make_disturbance(values: PlantNodeParams) -> StepDisturbance | None:
+    """The torque disturbance the parameters ask for, the same object the headless simulator takes."""
+    if values.disturbance_engine_torque == 0.0 and values.disturbance_clutch_torque == 0.0:
+        return None
+    return StepDisturbance(start=values.disturbance_start, engine_torque=values.disturbance_engine_torque,
+                           clutch_torque=values.disturbance_clutch_torque,
+                           duration=values.disturbance_duration or float("inf"))
 
 
 class PlantNode(Node):
@@ -46,6 +56,7 @@ class PlantNode(Node):
         self.published_at_ns = 0
         self.plant = Driveline(self.physics.values)
         self.sample = self.plant.reset()
+        self.disturbance = make_disturbance(self.settings.values)
 
     @property
     def stamp_ns(self) -> int:
@@ -82,6 +93,7 @@ class PlantNode(Node):
 
     def _settings_changed(self, values: PlantNodeParams, changed: set[str]) -> None:
         self.guard.timeout_ns = round(values.command_timeout * 1e9)
+        self.disturbance = make_disturbance(values)
 
     # -- one sample ------------------------------------------------------------------
     def publish(self) -> None:
@@ -120,6 +132,8 @@ class PlantNode(Node):
                                         f"at t = {self.stamp_ns * 1e-9:.2f} s: fail-safe opens the clutch")
             elif was_failsafe and not self.guard.failsafe:
                 self.get_logger().info(f"valid commands again at t = {self.stamp_ns * 1e-9:.2f} s")
+        if self.disturbance is not None:
+            command = self.disturbance(self.plant.stamp_ns * 1e-9, command)
         self.sample = self.plant.step(command)
 
     def finished(self) -> bool:
