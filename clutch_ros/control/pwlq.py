@@ -17,7 +17,9 @@ Strategies:
 
 ``pwlq`` (:class:`PwlqController`)
     Gains from the discrete-time synthesis for the 100 Hz loop
-    (``clutch_ros synthesize-pwlq``), loaded from a gains file.
+    (``clutch_ros synthesize-pwlq``), loaded from a gains file. The packaged
+    design carries the transmitted clutch torque as a fifth state (the
+    actuator lag), so its gains are 2 x 6.
 ``pwlq_paper`` (:class:`PaperPwlqController`)
     The published continuous-time L_1, L_2. They are unstable when sampled
     at 100 Hz; this configuration exists to reproduce the paper in fast or
@@ -258,63 +260,64 @@ class IntegralPwlqController(PwlqController):
     def __init__(self, plant: DrivelineParams, *, gains_file: str | Path | None = None,
                  lock_band: float | None = None) -> None:
         super().__init__(plant, gains_file=gains_file, lock_band=lock_band)
-        self._integral = self.gains.integral
+        # Rows padded to the five-state layout [e1..e5, z1, z2, 1] and [e1..e5, 1] (e5 = 0 without
+        # the actuator state), so that one unrolled expression serves both.
+        def pad(row: Row) -> Row:
+            return row if self._actuator else row[:4] + (0.0,) + row[4:]
+        a, b = self.gains.integral  # type: ignore[misc]
+        self._integral = (pad(a), pad(b))
+        sa, sb = self.gains.stick
+        self._stick = (pad(sa), pad(sb))
         self.dt = plant.sample_time
+        self._engine_floor = plant.engine_torque_max * min(plant.engine_curve_factor)
 
     def reset(self) -> None:
         self.z1 = 0.0
         self.z2 = 0.0
 
-    def _slip_law(self, e: tuple[float, ...], u1: float, u2: float) -> tuple[float, float]:
-        a, b = self._integral  # type: ignore[misc]
-        n = len(e)
+    def _slip_law(self, e1: float, e2: float, e3: float, e4: float, e5: float,
+                  u1: float, u2: float) -> tuple[float, float]:
+        a, b = self._integral
         z1, z2 = self.z1, self.z2
-        u1 += sum(a[k] * e[k] for k in range(n)) + a[n] * z1 + a[n + 1] * z2 + a[n + 2]
-        u2 += sum(b[k] * e[k] for k in range(n)) + b[n] * z1 + b[n + 1] * z2 + b[n + 2]
+        u1 += a[0] * e1 + a[1] * e2 + a[2] * e3 + a[3] * e4 + a[4] * e5 + a[5] * z1 + a[6] * z2 + a[7]
+        u2 += b[0] * e1 + b[1] * e2 + b[2] * e3 + b[3] * e4 + b[4] * e5 + b[5] * z1 + b[6] * z2 + b[7]
         return u1, u2
-
-    def _errors(self, y: Measurement, ref: ReferenceSample) -> tuple[tuple[float, ...], float, float]:
-        e1, e2, e3, e4, e5, u1, u2 = self.error(y, ref)
-        e = (e1, e2, e3, e4, e5) if self._actuator else (e1, e2, e3, e4)
-        return e, u1, u2
 
     def initialize(self, y: Measurement, ref: ReferenceSample, previous: Command | None) -> None:
         """Set the integrators so that the slip law reproduces ``previous`` (bumpless take-over)."""
         self.reset()
         if previous is None:
             return
-        e, u1, u2 = self._errors(y, ref)
-        if -self.lock_band <= e[0] <= self.lock_band:
+        e1, e2, e3, e4, e5, u1, u2 = self.error(y, ref)
+        if -self.lock_band <= e1 <= self.lock_band:
             return
-        a, b = self._integral  # type: ignore[misc]
-        n = len(e)
-        base1, base2 = self._slip_law(e, u1, u2)
+        a, b = self._integral
+        base1, base2 = self._slip_law(e1, e2, e3, e4, e5, u1, u2)
         d1, d2 = previous.clutch_torque - base1, previous.engine_torque - base2
-        det = a[n] * b[n + 1] - a[n + 1] * b[n]
+        det = a[5] * b[6] - a[6] * b[5]
         if abs(det) < 1e-12:
             return
-        self.z1 = (d1 * b[n + 1] - a[n + 1] * d2) / det
-        self.z2 = (a[n] * d2 - b[n] * d1) / det
+        self.z1 = (d1 * b[6] - a[6] * d2) / det
+        self.z2 = (a[5] * d2 - b[5] * d1) / det
 
     def step(self, y: Measurement, ref: ReferenceSample) -> ControlOutput:
-        e, u1, u2 = self._errors(y, ref)
-        e1 = e[0]
+        e1, e2, e3, e4, e5, u1, u2 = self.error(y, ref)
         if -self.lock_band <= e1 <= self.lock_band:
             self.z1 = self.z2 = 0.0
-            a, b = self._laws[1]
-            n = len(e)
-            u1 += sum(a[k] * e[k] for k in range(min(n, 4))) + a[n]
-            u2 += sum(b[k] * e[k] for k in range(min(n, 4))) + b[n]
+            a, b = self._stick
+            u1 += a[0] * e1 + a[1] * e2 + a[2] * e3 + a[3] * e4 + a[5]
+            u2 += b[0] * e1 + b[1] * e2 + b[2] * e3 + b[3] * e4 + b[5]
             return ControlOutput(Command(u1 if u1 > 0.0 else 0.0, u2), mode=1)
-        u1, u2 = self._slip_law(e, u1, u2)
-        a, b = self._integral  # type: ignore[misc]
-        n = len(e)
-        dz1, dz2 = self.dt * e1, self.dt * e[2]
-        du1 = a[n] * dz1 + a[n + 1] * dz2
-        du2 = b[n] * dz1 + b[n + 1] * dz2
+        u1, u2 = self._slip_law(e1, e2, e3, e4, e5, u1, u2)
+        a, b = self._integral
+        dz1, dz2 = self.dt * e1, self.dt * e3
+        du1 = a[5] * dz1 + a[6] * dz2
+        du2 = b[5] * dz1 + b[6] * dz2
         plant = self.plant
-        if not ((u1 >= plant.clutch_torque_max and du1 > 0.0) or (u1 <= 0.0 and du1 < 0.0)
-                or (u2 >= plant.engine_torque_limit(y.engine_speed) and du2 > 0.0)
-                or (u2 <= plant.engine_torque_min and du2 < 0.0)):
+        saturated = ((u1 >= plant.clutch_torque_max and du1 > 0.0) or (u1 <= 0.0 and du1 < 0.0)
+                     or (u2 <= plant.engine_torque_min and du2 < 0.0))
+        if not saturated and du2 > 0.0 and u2 >= self._engine_floor:
+            saturated = u2 >= plant.engine_torque_limit(y.engine_speed)
+        if not saturated:
             self.z1, self.z2 = self.z1 + dz1, self.z2 + dz2
         return ControlOutput(Command(u1 if u1 > 0.0 else 0.0, u2), mode=0)
