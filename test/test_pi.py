@@ -179,3 +179,23 @@ def test_integral_action_locks_the_clutch_away_from_the_nominal_friction(mu: flo
     metrics = launch_metrics(pi_launch(mu))
     assert metrics["lockup_time_s"] is not None and metrics["lockup_time_s"] < 2.5
     assert not metrics["stalled"]
+
+
+def test_against_pwlq_engine_held_up_no_torque_drop_and_the_lock_up_order() -> None:
+    """Paper section 4 against the packaged PWLQ, at the nominal mu.
+
+    Holds as the paper says: PWLQ pulls the engine down first, the PI does not;
+    the PI's drive-shaft torque drops at lock-up, PWLQ's does not. Does not hold:
+    the paper finds the PI engaging faster; here it locks later, because it locks
+    only when the clutch speed has risen to the launch speed, which the torque
+    reference sets, while PWLQ lets the engine speed fall to meet the clutch.
+    """
+    from clutch_ros.metrics import launch_metrics
+    from clutch_ros.sim import simulate
+
+    pwlq_trace = simulate(controller="pwlq", plant=DrivelineParams(), duration=3.0)
+    pi, pwlq = launch_metrics(pi_launch()), launch_metrics(pwlq_trace)
+    assert pi["min_engine_rpm"] > 1900.0
+    assert pwlq["min_engine_rpm"] < pi["min_engine_rpm"] - 500.0
+    assert pi["post_lock_ts_p2p_Nm"] > 10.0 * pwlq["post_lock_ts_p2p_Nm"]
+    assert pwlq["lockup_time_s"] < pi["lockup_time_s"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -152,3 +153,21 @@ def test_random_draws_from_the_command_line() -> None:
     assert all(0.1 <= p["mu"] <= 0.5 and 0.0 <= p["grade"] <= 0.05 for p in points)
     with pytest.raises(SweepError, match="low:high"):
         load_study(None, random_overrides=["mu=0.3"], draws=2)
+
+
+def test_small_robustness_study_shows_the_paper_findings_for_pwlq() -> None:
+    """A reduced examples/robustness.yaml: PWLQ with and without integral action over mu."""
+    study = dataclasses.replace(load_study(EXAMPLE), controllers=("pwlq", "pwlq_integral"),
+                                grid={"mu": (0.1, 0.15, 0.2, 0.4)})
+    rows = {(r["controller"], r["mu"]): r for r in run_study(study, jobs=1, progress=False)}
+    assert all(r["error"] == "" for r in rows.values())
+    # PWLQ locks earlier at higher friction
+    assert rows["pwlq", 0.4]["lockup_time_s"] < rows["pwlq", 0.2]["lockup_time_s"]
+    # below the nominal friction it keeps slipping at a steady offset
+    for mu in (0.1, 0.15):
+        assert rows["pwlq", mu]["lockup_time_s"] is None
+        assert rows["pwlq", mu]["final_slip_rpm"] > 100.0
+    # the integral version locks at mu = 0.15; at mu = 0.1 it has not locked within the study's time
+    # but has closed the slip to a small fraction of the plain PWLQ offset
+    assert rows["pwlq_integral", 0.15]["lockup_time_s"] is not None
+    assert rows["pwlq_integral", 0.1]["final_slip_rpm"] < 0.1 * rows["pwlq", 0.1]["final_slip_rpm"]
