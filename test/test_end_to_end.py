@@ -1,0 +1,112 @@
+"""Whole launches through the real nodes (four processes over DDS), read back from the bag they wrote."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from clutch_ros.analyze import read_trace
+from clutch_ros.params import DrivelineParams
+from clutch_ros.sim import StepDisturbance, simulate
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+
+def launch(nodes, tmp_path: Path, name: str, *args: str, timeout: float = 240.0):  # type: ignore[no-untyped-def]
+    """Run ``clutch_ros launch`` and return its metrics and the trace read back from its bag."""
+    bag = tmp_path / name
+    proc = nodes.start("launch", "--bag", str(bag), "--json", "--no-plot", *args, name=f"launch-{name}")
+    code = proc.wait(timeout)
+    out = proc.output()
+    assert code == 0, out
+    metrics = json.loads(out.strip().splitlines()[-1])
+    return metrics, read_trace(bag)
+
+
+FIELDS = ("engine_speed", "clutch_speed", "wheel_speed", "engine_torque", "clutch_torque", "shaft_torque",
+          "clutch_demand", "engine_request", "reference")
+
+
+@pytest.mark.parametrize("controller", ["pi", "pwlq", "pwlq_integral"])
+def test_lockstep_ros_run_equals_the_headless_run(controller, nodes, tmp_path):
+    _, ros = launch(nodes, tmp_path, controller, "--controller", controller, "--duration", "2.0")
+    headless = simulate(controller=controller, plant=DrivelineParams(), duration=2.0)
+    assert len(ros.time) == len(headless.time) == 201
+    np.testing.assert_array_equal(ros.time, headless.time)
+    for field in FIELDS:
+        np.testing.assert_allclose(getattr(ros, field), getattr(headless, field), rtol=0, atol=1e-9, err_msg=field)
+
+
+def test_pwlq_acceptance_nominal(nodes, tmp_path):
+    """From 2000 rpm with the default reference on the reduced plant, mu 0.2."""
+    m, trace = launch(nodes, tmp_path, "nominal", "--controller", "pwlq", "--duration", "3.0")
+    assert m["lockup_time_s"] is not None and 0.4 <= m["lockup_time_s"] <= 1.5, m
+    assert not m["stalled"] and m["min_engine_rpm"] > 700.0, m
+    assert m["ts_tracking_rms_rel"] <= 0.05, m
+    assert m["infeasible_steps"] == 0 and m["fallback_steps"] == 0
+
+
+def test_pwlq_locks_earlier_at_mu_04(nodes, tmp_path):
+    nominal, _ = launch(nodes, tmp_path, "mu02", "--controller", "pwlq", "--duration", "3.0")
+    high, _ = launch(nodes, tmp_path, "mu04", "--controller", "pwlq", "--duration", "3.0", "--mu", "0.4")
+    assert high["lockup_time_s"] is not None and high["lockup_time_s"] < nominal["lockup_time_s"], (high, nominal)
+    assert not high["stalled"] and high["min_engine_rpm"] > 700.0
+
+
+def test_below_nominal_mu_pwlq_keeps_slipping_and_the_integral_version_locks(nodes, tmp_path):
+    plain, _ = launch(nodes, tmp_path, "plain", "--controller", "pwlq", "--duration", "3.0", "--mu", "0.15")
+    integral, _ = launch(nodes, tmp_path, "integral", "--controller", "pwlq_integral", "--duration", "3.0",
+                         "--mu", "0.15")
+    assert plain["lockup_time_s"] is None, plain
+    assert plain["final_slip_rpm"] > 10.0, plain
+    assert integral["lockup_time_s"] is not None, integral
+    assert not integral["stalled"]
+
+
+def test_pwlq_on_the_extended_plant_locks_without_stalling(nodes, tmp_path):
+    m, _ = launch(nodes, tmp_path, "extended", "--controller", "pwlq", "--duration", "3.0", "--plant", "extended")
+    assert m["lockup_time_s"] is not None, m
+    assert not m["stalled"] and m["min_engine_rpm"] > 700.0, m
+
+
+def _constraints_held(trace, design: DrivelineParams, w_e_min: float) -> None:  # type: ignore[no-untyped-def]
+    dt = design.sample_time
+    assert np.all(trace.engine_speed >= w_e_min - 1e-6)
+    assert np.all(trace.clutch_demand >= -1e-9) and np.all(trace.clutch_demand <= design.clutch_torque_max + 1e-9)
+    limits = np.array([design.engine_torque_limit(w) for w in trace.engine_speed])
+    assert np.all(trace.engine_request <= limits + 1e-9)
+    assert np.all(trace.engine_request >= design.engine_torque_min - 1e-9)
+    del dt
+
+
+def test_explicit_mpc_through_the_nodes_locks_and_matches_online_mpc(nodes, tmp_path):
+    from clutch_ros.mpc import load_problem_config
+
+    config = load_problem_config()
+    empc, e_trace = launch(nodes, tmp_path, "empc", "--controller", "empc", "--duration", "3.0")
+    mpc, m_trace = launch(nodes, tmp_path, "mpc", "--controller", "mpc", "--duration", "3.0")
+    assert empc["lockup_time_s"] is not None and empc["lockup_time_s"] <= 1.5, empc
+    _constraints_held(e_trace, DrivelineParams(), config.engine_speed_min)
+    dt = DrivelineParams().sample_time
+    du_c = np.abs(np.diff(e_trace.clutch_demand[: int(empc["lockup_time_s"] / dt)]))
+    assert np.all(du_c <= config.delta_u_max[0] + 1e-6)
+    for field in ("clutch_demand", "engine_request", "engine_speed", "shaft_torque"):
+        np.testing.assert_allclose(getattr(e_trace, field), getattr(m_trace, field), rtol=0, atol=1e-6,
+                                   err_msg=field)
+    assert empc["infeasible_steps"] == 0 and empc["fallback_steps"] == 0
+
+
+@pytest.mark.parametrize("offset", [10.0, -10.0])
+def test_explicit_mpc_under_friction_error_and_torque_disturbance(offset, nodes, tmp_path):
+    params = tmp_path / "disturbance.yaml"
+    params.write_text(f"plant:\n  ros__parameters:\n    disturbance_engine_torque: {offset}\n"
+                      "    disturbance_start: 0.2\n")
+    m, _ = launch(nodes, tmp_path, f"empc{offset:+.0f}", "--controller", "empc", "--duration", "3.0",
+                  "--mu", "0.3", "--params-file", str(params))
+    assert m["infeasible_steps"] == 0 and m["fallback_steps"] == 0, m
+    headless = simulate(controller="empc", plant=DrivelineParams(clutch_mu=0.3), duration=3.0,
+                        disturbance=StepDisturbance(start=0.2, engine_torque=offset))
+    assert int(np.sum(headless.infeasible)) == 0 and int(np.sum(headless.fallback)) == 0
