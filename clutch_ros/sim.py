@@ -266,8 +266,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         started = _time.perf_counter()
         trace = simulate(**inputs)
         wall = _time.perf_counter() - started
-    except (ParameterError, OSError, ValueError, ImportError) as exc:
-        print(f"clutch_ros sim: {exc}", file=sys.stderr)
+    except Exception as exc:  # bad parameters, missing gains or partition files, a model not in the build
+        print(f"clutch_ros sim: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 2
     metrics = launch_metrics(trace)
     metrics["wall_time_s"] = wall
