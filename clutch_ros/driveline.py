@@ -21,6 +21,9 @@ nominal friction coefficient, rate limit, lag) and the engine controller
 * ``plant_model='extended'`` (:mod:`clutch_ros.driveline_extended`): paper
   section 2; torsion damper, tyre slip, separate wheel and vehicle, road loads;
   RK4 with located events.
+
+:class:`DrivelineBatch` (:mod:`clutch_ros.driveline_batch`) steps many reduced
+launches at once with a leading launch axis, for sweeps.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ from typing import TYPE_CHECKING
 
 from .driveline_base import (CLUTCH_STATES, SLIP_NEGATIVE, SLIP_POSITIVE, STICK, CommandError, EnergyAccount,
                              ModeEvent, PlantSample)
+from .driveline_batch import BatchEvent, BatchSample, DrivelineBatch
 from .driveline_reduced import ReducedDriveline, reduced_mechanics, reduced_rhs, stuck_clutch_torque
 from .params import DrivelineParams
 
@@ -39,6 +43,7 @@ from .signals import Command, Measurement
 
 __all__ = [
     "Driveline", "PlantSample", "EnergyAccount", "ModeEvent", "CommandError", "open_loop_profile",
+    "DrivelineBatch", "BatchSample", "BatchEvent",
     "reduced_mechanics", "reduced_rhs", "stuck_clutch_torque",
     "SLIP_POSITIVE", "SLIP_NEGATIVE", "STICK", "CLUTCH_STATES",
     "OPEN_LOOP_ENGINE_TORQUE", "OPEN_LOOP_CLUTCH_TORQUE", "OPEN_LOOP_RAMP_TIME",

@@ -166,13 +166,13 @@ def _taylor_order(M: NDArray[np.float64], h: float) -> int:
 class _Mode:
     """Precomputed data of one (clutch, engine) mode."""
 
-    __slots__ = ("clutch", "engine", "M", "order", "rows", "events")
+    __slots__ = ("clutch", "engine", "M", "E", "order", "rows", "events")
 
     def __init__(self, p: DrivelineParams, clutch: int, engine: int, h: float, load: float) -> None:
         self.clutch, self.engine = clutch, engine
         self.M = _continuous_matrix(p, clutch, engine)
         self.order = _taylor_order(self.M, h)
-        E = expm(self.M * h)
+        E = self.E = expm(self.M * h)
         friction = -p.engine_friction if engine != RUNNING else 0.0
         cols = (W_E, W_C, W_V, T_S, T_E, CAP, DEM, U_E, RATE)
         rows: list[float] = []

@@ -456,3 +456,53 @@ def test_extended_vehicle_at_rest_stays_at_rest():
     samples = run(plant, lambda t: Command(clutch_torque=0.0, engine_torque=0.0), 200)
     for s in samples:
         assert abs(s.vehicle_speed) < 1e-9 and abs(s.wheel_speed) < 1e-9 and abs(s.tyre_slip) < 1e-9
+
+
+# -- batch -----------------------------------------------------------------------------------
+
+def test_batch_agrees_with_scalar_launches():
+    from clutch_ros.driveline import DrivelineBatch
+
+    plist = [DrivelineParams(), DrivelineParams(clutch_mu=0.17, static_friction_ratio=1.1),
+             DrivelineParams(vehicle_mass=1500.0, grade=0.05), DrivelineParams(),
+             DrivelineParams(grade=grade_for(DrivelineParams(), 40.0))]
+    w = 2000 * RPM
+    speeds = [w, w, w, 800 * RPM, w]
+    vehicle = [0.0, 0.0, 0.0, 0.0, 0.9 * w * DrivelineParams().wheel_radius / DrivelineParams().gear_ratio]
+    release = hold_and_release(DrivelineParams())
+    batch = DrivelineBatch(plist)
+    batch.reset(engine_speed=speeds, vehicle_speed=vehicle)
+    scalar = [Driveline(p) for p in plist]
+    for plant, e, v in zip(scalar, speeds, vehicle):
+        plant.reset(engine_speed=e, vehicle_speed=v)
+    for k in range(250):
+        t = k * 0.01
+        launch = open_loop_profile(t)
+        commands = [launch, launch, launch, Command(clutch_torque=195.0, engine_torque=0.0), release(t)]
+        b = batch.step([c.clutch_torque for c in commands], [c.engine_torque for c in commands])
+        got = np.array([b.engine_speed, b.clutch_speed, b.wheel_speed, b.shaft_torque, b.clutch_torque,
+                        b.clutch_capacity, b.engine_torque, b.vehicle_accel]).T
+        want = np.array([[s.engine_speed, s.clutch_speed, s.wheel_speed, s.shaft_torque, s.clutch_torque,
+                          s.clutch_capacity, s.engine_torque, s.vehicle_accel]
+                         for s in (plant.step(c) for plant, c in zip(scalar, commands))])
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-8)
+        assert list(b.locked) == [plant.sample().locked for plant in scalar]
+        assert list(b.stalled) == [plant.sample().stalled for plant in scalar]
+    for n, plant in enumerate(scalar):
+        mine = [(e.kind, e.time) for e in batch.events if e.launch == n]
+        assert [kind for kind, _ in mine] == [e.kind for e in plant.events]
+        np.testing.assert_allclose([t for _, t in mine], [e.time for e in plant.events], atol=1e-12)
+    energy = batch.energy()
+    np.testing.assert_allclose(energy["residual"], [plant.energy().residual for plant in scalar], atol=1e-6)
+    assert "breakaway" in [e.kind for e in scalar[4].events] and scalar[3].sample().stalled
+
+
+def test_batch_rejects_bad_input():
+    from clutch_ros.driveline import DrivelineBatch
+
+    with pytest.raises(ValueError, match="plant_model"):
+        DrivelineBatch(DrivelineParams(plant_model="extended"), 3)
+    batch = DrivelineBatch(DrivelineParams(), 3)
+    batch.reset()
+    with pytest.raises(ValueError, match="launch 1"):
+        batch.step([1.0, float("nan"), 1.0], 0.0)
