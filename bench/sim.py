@@ -131,7 +131,7 @@ def main() -> int:
     for name in strategy_names():
         try:
             figures = one_launch(name, args.repeats)
-        except (ImportError, OSError, ValueError) as exc:  # a strategy that cannot be built here
+        except Exception as exc:  # a strategy that cannot be built here (missing gains or partition file)
             print(f"{name:14s} not measured: {type(exc).__name__}: {exc}")
             continue
         singles.append(figures)

@@ -31,9 +31,12 @@ Axis names: ``mu`` (true clutch friction), ``mass`` (kg), ``grade`` (rad),
 rpm), ``plant`` (``reduced`` or ``extended``), ``controller``; and any field
 as ``plant.<field>``, ``design.<field>``, ``reference.<field>`` or
 ``controller.<field>`` (:class:`~clutch_ros.control.supervisor.ControllerParams`).
-``mu``, ``plant`` and ``engine_rpm`` change only the plant (the controller
-designs for the nominal friction); ``mass`` and ``grade`` change the car, which
-the controller knows (:func:`clutch_ros.sim.design_parameters`).
+Every axis but ``pedal`` and ``reference.*``/``controller.*`` sets a field of
+the plant. The controller sees the plant's fields except the true friction,
+the plant model and the initial speeds (:func:`clutch_ros.sim.design_parameters`):
+``mu``, ``plant`` and ``engine_rpm`` change only the plant, while ``mass`` and
+``grade`` change the car the controller knows. ``design.<field>`` sets what the
+controller sees, for studies of a controller designed for another car.
 """
 
 from __future__ import annotations
@@ -65,8 +68,8 @@ __all__ = ["SweepError", "Study", "parse_values", "load_study", "launch_points",
 
 SHORT_AXES = {
     "mu": ("plant", "clutch_mu"),
-    "mass": ("car", "vehicle_mass"),
-    "grade": ("car", "grade"),
+    "mass": ("plant", "vehicle_mass"),
+    "grade": ("plant", "grade"),
     "engine_rpm": ("plant", "initial_engine_speed"),
     "plant": ("plant", "plant_model"),
     "pedal": ("pedal", "pedal"),
@@ -244,7 +247,7 @@ def launch_points(study: Study) -> Iterator[dict[str, Any]]:
 
 
 def _split(point: Mapping[str, Any]) -> tuple[dict[str, dict[str, Any]], float | None]:
-    groups: dict[str, dict[str, Any]] = {"plant": {}, "car": {}, "design": {}, "reference": {}, "controller": {}}
+    groups: dict[str, dict[str, Any]] = {"plant": {}, "design": {}, "reference": {}, "controller": {}}
     pedal = None
     for name, value in point.items():
         if name in SHORT_AXES:
@@ -268,8 +271,7 @@ def run_launch(point: Mapping[str, Any], duration: float) -> dict[str, Any]:
     started = time.perf_counter()
     try:
         groups, pedal = _split(point)
-        car = {**groups["car"]}
-        plant = DrivelineParams.from_mapping({**car, **groups["plant"]})
+        plant = DrivelineParams.from_mapping(groups["plant"])
         design = design_parameters(plant).replace(**groups["design"]) if groups["design"] else None
         settings = ControllerParams.from_mapping(groups["controller"])
         reference = ReferenceParams.from_mapping(groups["reference"])

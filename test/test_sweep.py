@@ -171,3 +171,11 @@ def test_small_robustness_study_shows_the_paper_findings_for_pwlq() -> None:
     # but has closed the slip to a small fraction of the plain PWLQ offset
     assert rows["pwlq_integral", 0.15]["lockup_time_s"] is not None
     assert rows["pwlq_integral", 0.1]["final_slip_rpm"] < 0.1 * rows["pwlq", 0.1]["final_slip_rpm"]
+
+
+def test_design_axis_sets_what_the_controller_sees() -> None:
+    known = run_launch({"mass": 1500.0, "controller": "pwlq"}, 1.0)
+    nominal = run_launch({"mass": 1500.0, "design.vehicle_mass": 1145.0, "controller": "pwlq"}, 1.0)
+    assert known["error"] == "" and nominal["error"] == ""
+    # PWLQ's feedforward uses J_v: designing for the lighter car changes the launch
+    assert known["ts_tracking_rms_Nm"] != nominal["ts_tracking_rms_Nm"]
