@@ -18,6 +18,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import AccelStamped, TwistStamped
 from rclpy.executors import ExternalShutdownException
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -81,6 +82,8 @@ def main() -> int:
     parser.add_argument("--subscribers", type=int, default=1)
     parser.add_argument("--only", nargs="+", help="publish only these topics")
     parser.add_argument("--rename", help="publish the (single) --only topic under this name")
+    parser.add_argument("--switch-at", type=int, default=-1,
+                        help="declare parameter 'strategy' = 'first' and set it to 'second' at this sample")
     args = parser.parse_args()
     rclpy.init()
     node = rclpy.create_node("bag_test_publisher_extra" if args.rename else "bag_test_publisher")
@@ -88,6 +91,8 @@ def main() -> int:
     if args.rename:
         names = {name: args.rename for name in names}
     publishers = {name: node.create_publisher(type(messages(0)[name]), names[name], QOS) for name in names}
+    if args.switch_at >= 0:
+        node.declare_parameter("strategy", "first")
     try:
         while not all(p.get_subscription_count() >= args.subscribers for p in publishers.values()):
             rclpy.spin_once(node, timeout_sec=0.05)
@@ -101,6 +106,8 @@ def main() -> int:
                     if name in publishers:
                         publishers[name].publish(msg)
                 log.write(f"{k} {time.time_ns()}\n")
+                if k == args.switch_at:
+                    node.set_parameters([Parameter("strategy", value="second")])
                 k += 1
                 spin_until(node, start + k * period)  # answers parameter service requests meanwhile
         spin_until(node, time.monotonic() + 0.5)  # keep the writers alive while the last samples are acknowledged

@@ -78,8 +78,8 @@ def _qos_dict(qos: QoSProfile) -> dict[str, Any]:
 class RecorderNode(Node):
     """Subscribes raw to the recorded topics and appends each message, with its receive time, to the bag."""
 
-    def __init__(self) -> None:
-        super().__init__("recorder")
+    def __init__(self, **node_options: Any) -> None:
+        super().__init__("recorder", **node_options)
         self.settings = ParameterSet(self, RecorderParams).values
         self.declare_parameter("topics", Parameter.Type.STRING_ARRAY, ParameterDescriptor(
             type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True,
