@@ -153,3 +153,20 @@ def test_command_line_reads_parameter_files(tmp_path: Path, capsys: pytest.Captu
 def test_command_line_rejects_an_out_of_range_value(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["--controller", "pi", "--mu", "7", "--duration", "0.5"]) == 2
     assert "clutch_mu" in capsys.readouterr().err
+
+
+def test_parameter_files_reach_plant_design_reference_and_the_pi_tuning(tmp_path: Path) -> None:
+    from clutch_ros.sim import _parser, build_inputs
+
+    params = tmp_path / "params.yaml"
+    params.write_text("/**:\n  ros__parameters:\n    vehicle_mass: 1500.0\n    pi_speed_kp: 0.9\n"
+                      "plant:\n  ros__parameters:\n    clutch_mu: 0.35\n"
+                      "reference:\n  ros__parameters:\n    target_torque: 800.0\n")
+    inputs = build_inputs(_parser().parse_args(["--controller", "pi", "--params-file", str(params),
+                                                "--engine-rpm", "1700"]))
+    assert inputs["plant"].vehicle_mass == 1500.0 and inputs["design"].vehicle_mass == 1500.0
+    assert inputs["plant"].clutch_mu == 0.35 and inputs["design"].clutch_mu == DrivelineParams().clutch_mu
+    assert inputs["plant"].initial_engine_speed == pytest.approx(1700 * RPM)
+    assert inputs["reference"].target_torque == 800.0
+    assert inputs["options"] == {"pi_speed_kp": 0.9}
+    assert inputs["controller_params"].strategy == "pi"
