@@ -170,3 +170,14 @@ def test_parameter_files_reach_plant_design_reference_and_the_pi_tuning(tmp_path
     assert inputs["reference"].target_torque == 800.0
     assert inputs["options"] == {"pi_speed_kp": 0.9}
     assert inputs["controller_params"].strategy == "pi"
+
+
+def test_command_line_writes_the_figure_and_the_trace(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    figure, table = tmp_path / "launch.png", tmp_path / "launch.csv"
+    assert main(["--controller", "pi", "--duration", "1", "--plot", str(figure), "--csv", str(table)]) == 0
+    assert figure.stat().st_size > 10_000
+    import pandas
+
+    frame = pandas.read_csv(table, index_col="time")
+    assert len(frame) == 101 and "clutch_demand" in frame
+    assert "lockup_time_s" in capsys.readouterr().out
