@@ -39,10 +39,12 @@ transition contains the origin and is imposed without multipliers on ``[x; u]``.
 Summed along any trajectory the inequalities give
 :math:`V_{slip}(x_0) \\le J^*(x_0)`: the solution certifies a lower bound on the
 optimal cost from the launch state :math:`x_0 = [\\omega_{e,0}, 0, 0, 0]`.
-The objective maximizes :math:`V_{slip}(x_0) + \\mathrm{tr}\\,\\bar P_{slip,xx} + \\mathrm{tr}\\,P`
-in scaled coordinates (the bound at the launch, plus the mean of the value
-over unit-variance states in each cell, which fixes the directions the
-launch bound leaves free). The gains minimize the right-hand side of the
+The objective maximizes :math:`V_{slip}(x_0) + \\mathrm{tr}\\,\\bar P_{slip,xx}`
+in scaled coordinates: the bound at the launch, plus the mean of the slip
+value over unit-variance states, which fixes the directions the launch bound
+leaves free. (Adding the stick cell's trace as well pulls the shared
+quadratic form towards the stick cell and, measured, gives a slip law that
+oscillates on the plant.) The gains minimize the right-hand side of the
 Bellman inequality with the value of the cell,
 
 .. math::
