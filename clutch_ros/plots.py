@@ -62,7 +62,7 @@ def _axes(figure: Figure) -> list[Axes]:
 
 
 def _draw(axes: list[Axes], trace: RunTrace, *, gear_ratio: float, label: str = "", color: str | None = None,
-          overlay: bool = False) -> None:
+          overlay: bool = False, show_reference: bool = True) -> None:
     t = trace.time
     tag = f"{label} " if label else ""
     style = {"color": color} if color else {}
@@ -73,8 +73,8 @@ def _draw(axes: list[Axes], trace: RunTrace, *, gear_ratio: float, label: str = 
     speed.set_ylabel("rpm", fontsize=8)
 
     shaft.plot(t, trace.shaft_torque, label=f"{tag}T_s", **style)
-    if trace.has("reference") and (not overlay or label):
-        shaft.plot(t, trace.reference, ":", label=f"{tag}r", color=color or "k")
+    if trace.has("reference") and show_reference:
+        shaft.plot(t, trace.reference, ":", label="r", color="k")
     shaft.set_ylabel("Nm", fontsize=8)
 
     torque.plot(t, trace.clutch_torque, label=f"{tag}T_c", **style)
@@ -145,6 +145,8 @@ def comparison_figure(traces: Mapping[str, RunTrace], path: str | Path | None = 
     figure = Figure(figsize=(8.0, 11.0), layout="constrained")
     axes = _axes(figure)
     colors = [f"C{k % 10}" for k in range(len(traces))]
-    for (label, trace), color in zip(traces.items(), colors):
-        _draw(axes, trace, gear_ratio=_gear_ratio(trace, gear_ratio), label=label, color=color, overlay=True)
+    for k, ((label, trace), color) in enumerate(zip(traces.items(), colors)):
+        # one reference line: the runs of a comparison normally share the reference
+        _draw(axes, trace, gear_ratio=_gear_ratio(trace, gear_ratio), label=label, color=color, overlay=True,
+              show_reference=k == 0)
     return _finish(figure, axes, title, path)
