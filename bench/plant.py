@@ -9,6 +9,7 @@ sections already in the file are kept):
   launch, and the headless speed of a whole 3 s open-loop launch (reset, command
   profile and 300 steps) as a multiple of real time, median of several runs.
   Target: the reduced core at >= 300x real time.
+* ``batch``: 1000 reduced launches stepped together by ``DrivelineBatch``.
 
     python bench/plant.py                    # every section
     python bench/plant.py --sections core --runs 30
@@ -18,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 import time
@@ -31,7 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # run as a script from a checkout
     sys.path.insert(0, str(ROOT))
 
-from clutch_ros.driveline import Driveline, open_loop_profile  # noqa: E402
+from clutch_ros.driveline import Driveline, DrivelineBatch, open_loop_profile  # noqa: E402
 from clutch_ros.params import DrivelineParams  # noqa: E402
 
 RESULTS = ROOT / "bench" / "results" / "plant.json"
@@ -61,17 +63,21 @@ def _launch_step_times(model: str, runs: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _headless_launch_walls(model: str, runs: int) -> np.ndarray:
-    """Wall time (s) of whole 3 s launches without per-step timing: reset, profile, steps."""
+    """Wall and CPU time (s) of whole 3 s launches without per-step timing: reset, profile, steps.
+
+    The CPU time of the process leaves out the time other processes held the
+    core, which the wall time includes on a shared machine.
+    """
     p = DrivelineParams(plant_model=model)
     plant = Driveline(p)
     n = round(LAUNCH_DURATION / p.sample_time)
-    walls = np.empty(runs)
+    walls = np.empty((runs, 2))
     for r in range(runs):
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         s = plant.reset()
         for _ in range(n):
             s = plant.step(open_loop_profile(s.time))
-        walls[r] = time.perf_counter() - start
+        walls[r] = time.perf_counter() - start, time.process_time() - cpu
     return walls
 
 
@@ -83,7 +89,8 @@ def section_core(*, runs: int = 20) -> dict[str, Any]:
         model_runs = runs if model == "reduced" else max(3, runs // 4)
         _headless_launch_walls(model, 2)  # warm up
         steps, _ = _launch_step_times(model, model_runs)
-        walls = _headless_launch_walls(model, model_runs)
+        times = _headless_launch_walls(model, model_runs)
+        walls, cpu = times[:, 0], times[:, 1]
         median_wall = float(np.median(walls))
         out[model] = {
             "step_median_us": float(np.median(steps) * 1e-3),
@@ -93,9 +100,12 @@ def section_core(*, runs: int = 20) -> dict[str, Any]:
             "launch_min_ms": float(walls.min()) * 1e3,
             "real_time_factor_median": LAUNCH_DURATION / median_wall,
             "real_time_factor_best": LAUNCH_DURATION / float(walls.min()),
+            "launch_cpu_median_ms": float(np.median(cpu)) * 1e3,
+            "real_time_factor_cpu_median": LAUNCH_DURATION / float(np.median(cpu)),
             "runs": model_runs,
         }
     out["reduced_meets_target"] = out["reduced"]["real_time_factor_median"] >= REAL_TIME_TARGET
+    out["load_average_1min"] = os.getloadavg()[0]
     return out
 
 
@@ -105,15 +115,43 @@ def print_core(result: dict[str, Any]) -> None:
         r = result[model]
         print(f"  {model:9s} step {r['step_median_us']:7.1f} us median, {r['step_p99_us']:7.1f} us p99 per "
               f"10 ms sample; launch {r['launch_median_ms']:7.2f} ms = {r['real_time_factor_median']:6.0f}x "
-              f"real time (best {r['real_time_factor_best']:.0f}x)")
+              f"real time (best {r['real_time_factor_best']:.0f}x, by CPU time {r['real_time_factor_cpu_median']:.0f}x)")
     ratio = result["extended"]["step_median_us"] / result["reduced"]["step_median_us"]
     verdict = "meets" if result["reduced_meets_target"] else "MISSES"
     print(f"  extended/reduced step time ratio {ratio:.1f}; reduced {verdict} the "
-          f"{result['real_time_target']:.0f}x target")
+          f"{result['real_time_target']:.0f}x target (wall-clock median; 1-min load average "
+          f"{result['load_average_1min']:.1f})")
+
+
+def section_batch(*, runs: int = 20, launches: int = 1000) -> dict[str, Any]:
+    """Headless speed of :class:`DrivelineBatch`: ``launches`` 3 s open-loop launches at once."""
+    p = DrivelineParams()
+    n = round(LAUNCH_DURATION / p.sample_time)
+    commands = [open_loop_profile(k * p.sample_time) for k in range(n)]
+    batch = DrivelineBatch(p, launches)
+    walls = np.empty(max(3, runs // 5))
+    for r in range(walls.size):
+        start = time.perf_counter()
+        batch.reset()
+        for c in commands:
+            s = batch.step(c.clutch_torque, c.engine_torque)
+        walls[r] = time.perf_counter() - start
+    assert bool(np.all(s.locked)), "every batch launch must lock up"
+    median = float(np.median(walls))
+    return {"launches": launches, "launch_duration_s": LAUNCH_DURATION, "runs": int(walls.size),
+            "wall_median_s": median, "us_per_launch_sample": median / (launches * n) * 1e6,
+            "real_time_factor_per_launch": LAUNCH_DURATION * launches / median}
+
+
+def print_batch(result: dict[str, Any]) -> None:
+    print(f"batch: {result['launches']} launches of {result['launch_duration_s']:.0f} s at once, median of "
+          f"{result['runs']} runs: {result['wall_median_s']:.2f} s wall, {result['us_per_launch_sample']:.2f} us "
+          f"per launch and sample = {result['real_time_factor_per_launch']:.0f}x real time per launch")
 
 
 SECTIONS: dict[str, tuple[Callable[..., dict[str, Any]], Callable[[dict[str, Any]], None]]] = {
     "core": (section_core, print_core),
+    "batch": (section_batch, print_batch),
 }
 """name -> (run, print); a new section adds one entry here."""
 
@@ -128,7 +166,8 @@ def main(argv: list[str] | None = None) -> int:
     merged: dict[str, Any] = {}
     if args.out.exists():
         merged = json.loads(args.out.read_text())
-    merged["machine"] = {"python": platform.python_version(), "processor": platform.processor() or platform.machine(),
+    merged["machine"] = {"python": platform.python_version(), "cpus": os.cpu_count(),
+                         "processor": platform.processor() or platform.machine(),
                          "system": platform.platform()}
     for name in args.sections:
         run, show = SECTIONS[name]

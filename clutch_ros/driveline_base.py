@@ -8,6 +8,7 @@ limit, lag) and the engine controller (torque limits, idle governor, stall).
 
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import math
 
@@ -17,7 +18,7 @@ from .signals import Command, Measurement
 __all__ = [
     "SLIP_POSITIVE", "SLIP_NEGATIVE", "STICK", "CLUTCH_STATES",
     "PlantSample", "EnergyAccount", "ModeEvent", "CommandError",
-    "check_command", "rate_limit", "engine_request", "actuator_response",
+    "check_command", "rate_limit", "TorqueLimit", "engine_request", "actuator_response",
 ]
 
 # Clutch states: the sign of the slip w_e - w_c while slipping, or stuck.
@@ -177,7 +178,32 @@ def rate_limit(previous: float, target: float, step: float) -> float:
     return target
 
 
-def engine_request(p: DrivelineParams, request: float, engine_speed: float) -> float:
+class TorqueLimit:
+    """The full-load curve ``p.engine_torque_limit`` with its breakpoints precomputed (Nm of rad/s).
+
+    Piecewise linear between ``engine_curve_speed`` points, flat outside, as
+    :meth:`DrivelineParams.engine_torque_limit`; bisection instead of a scan.
+    """
+
+    __slots__ = ("speeds", "torques")
+
+    def __init__(self, p: DrivelineParams) -> None:
+        self.speeds = list(p.engine_curve_speed)
+        self.torques = [p.engine_torque_max * f for f in p.engine_curve_factor]
+
+    def __call__(self, engine_speed: float) -> float:
+        xs, ys = self.speeds, self.torques
+        k = bisect.bisect_left(xs, engine_speed)
+        if k == 0:
+            return ys[0]
+        if k == len(xs):
+            return ys[-1]
+        w = (engine_speed - xs[k - 1]) / (xs[k] - xs[k - 1])
+        return ys[k - 1] + w * (ys[k] - ys[k - 1])
+
+
+def engine_request(p: DrivelineParams, request: float, engine_speed: float, *,
+                   limit: TorqueLimit | None = None) -> float:
     """Torque request the engine controller passes on to the engine (Nm).
 
     .. math::
@@ -187,11 +213,12 @@ def engine_request(p: DrivelineParams, request: float, engine_speed: float) -> f
 
     The idle governor adds its proportional term below idle speed, and the sum
     stays within the full-load curve. Evaluated once per sample, as an ECU
-    running at the sample rate does.
+    running at the sample rate does. ``limit`` is a precomputed
+    :class:`TorqueLimit` of ``p`` (faster, same values).
     """
     if engine_speed < p.idle_speed:
         request += p.idle_gain * (p.idle_speed - engine_speed)
-    upper = p.engine_torque_limit(engine_speed)
+    upper = p.engine_torque_limit(engine_speed) if limit is None else limit(engine_speed)
     if request > upper:
         return upper
     if request < p.engine_torque_min:

@@ -27,8 +27,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .driveline_base import SLIP_NEGATIVE, SLIP_POSITIVE, STICK
-from .driveline_reduced import (CAP, DEM, FRIC, LOAD, NZ, RATE, RUNNING, STALLED, STOPPED, T_E, T_S, TH_C,
-                                U_E, W_C, W_E, W_V, ReducedDriveline)
+from .driveline_reduced import (CAP, DEM, FRIC, LOAD, NZ, RATE, RUNNING, STALLED, STOPPED, T_E, T_S, U_E, W_C,
+                                W_E, W_V, ReducedDriveline)
 from .params import DrivelineParams
 
 __all__ = ["DrivelineBatch", "BatchSample", "BatchEvent"]

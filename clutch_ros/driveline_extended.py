@@ -301,7 +301,8 @@ class ExtendedDriveline:
         return actuator_response(self.p, engine_torque=T_e, engine_target=self.target, capacity=cap,
                                  demand=demand, demand_rate=self.rate, elapsed=elapsed)
 
-    def _rk4(self, y: list[float], t: float, span: float, start: tuple[float, float, float]) -> tuple[list[float], list[float]]:
+    def _rk4(self, y: list[float], t: float, span: float,
+             start: tuple[float, float, float]) -> tuple[list[float], list[float]]:
         """One RK4 step of length ``span`` from sample-relative time ``t``; returns (state, work increments)."""
         rhs, clutch, engine = self.rhs, self.clutch, self.engine
         Te0, c0, _ = self._actuators(start, t)
@@ -394,8 +395,8 @@ class ExtendedDriveline:
             y[W_E] = 0.0
             if self.clutch == STICK:
                 y[W_F] = 0.0
-            self.events.append(ModeEvent(time, "engine_stop", self.rhs.clutch_torque(y, T_e, cap, self.clutch, self.engine),
-                                         self._gain * cap))
+            torque = self.rhs.clutch_torque(y, T_e, cap, self.clutch, self.engine)
+            self.events.append(ModeEvent(time, "engine_stop", torque, self._gain * cap))
             if self.clutch == STICK and abs(self._stuck_torque(y, T_e)) > self._static_gain * cap + self.tolerance:
                 self.clutch = SLIP_POSITIVE if self._stuck_torque(y, T_e) > 0.0 else SLIP_NEGATIVE
             return y

@@ -25,7 +25,7 @@ from scipy.linalg import expm, matrix_balance
 from scipy.optimize import brentq
 
 from .driveline_base import (SLIP_NEGATIVE, SLIP_POSITIVE, STICK, EnergyAccount, ModeEvent, PlantSample,
-                             check_command, engine_request, rate_limit)
+                             TorqueLimit, check_command, engine_request, rate_limit)
 from .params import DrivelineParams
 from .signals import Command
 
@@ -166,7 +166,7 @@ def _taylor_order(M: NDArray[np.float64], h: float) -> int:
 class _Mode:
     """Precomputed data of one (clutch, engine) mode."""
 
-    __slots__ = ("clutch", "engine", "M", "E", "order", "rows", "events")
+    __slots__ = ("clutch", "engine", "M", "E", "order", "rows", "events", "friction", "sign", "carried")
 
     def __init__(self, p: DrivelineParams, clutch: int, engine: int, h: float, load: float) -> None:
         self.clutch, self.engine = clutch, engine
@@ -181,6 +181,19 @@ class _Mode:
             rows.append(float(E[r, LOAD] * load + E[r, FRIC] * friction))
         self.rows = tuple(rows)
         self.events = _event_vectors(p, clutch, engine)
+        self.friction = friction
+        self.sign = 0.0 if clutch == STICK else _slip_sign(clutch)
+        self.carried = _stuck_coefficients(p, engine == STOPPED)
+
+
+def _stuck_coefficients(p: DrivelineParams, stopped: bool) -> tuple[float, float, float, float]:
+    """Carried torque ``T_c = k0 (T_e + T_f) + k1 T_s + k2 w_c + k3 w_v`` (paper eq 16, or the stopped engine)."""
+    i, b = p.gear_ratio, p.shaft_damping
+    if stopped:
+        return 0.0, 1.0 / i, b / i**2, -b / i
+    Jt = p.locked_inertia
+    return (p.driveline_inertia / Jt, i * p.engine_inertia / Jt, p.engine_inertia * b / Jt,
+            -i * p.engine_inertia * b / Jt)
 
 
 def _event_vectors(p: DrivelineParams, clutch: int, engine: int) -> tuple[NDArray[np.float64], ...]:
@@ -277,6 +290,7 @@ class ReducedDriveline:
         E = expm(self.modes[(STICK, RUNNING)].M * self.h)
         self._act = (float(E[T_E, T_E]), float(E[T_E, U_E]), float(E[CAP, CAP]), float(E[CAP, DEM]),
                      float(E[CAP, RATE]), float(E[DEM, RATE]))
+        self._limit = TorqueLimit(p)
         self._gain = p.clutch_mu / p.clutch_mu_nominal
         self._static_gain = p.static_mu / p.clutch_mu_nominal
         # a stuck clutch breaks away when the carried torque exceeds the static
@@ -384,14 +398,20 @@ class ReducedDriveline:
     def _make_sample(self) -> PlantSample:
         p = self.p
         w_e, w_c, w_v, T_s, th_e, th_c, T_e, cap, dem = self.x
+        mode = self.modes[(self.clutch, self.engine)]
+        if self.clutch == STICK:
+            k0, k1, k2, k3 = mode.carried
+            clutch_torque = k0 * (T_e + mode.friction) + k1 * T_s + k2 * w_c + k3 * w_v
+        else:
+            clutch_torque = mode.sign * self._gain * cap
         i, R = p.gear_ratio, p.wheel_radius
         wheel_angle = th_c / i - T_s / p.shaft_stiffness
         dw_v = (T_s + p.shaft_damping * (w_c / i - w_v) - self.load) / p.vehicle_inertia
         # positional, in field order: stamp, speeds, angles, torques, capacity, demand, vehicle, flags,
         # damper twist, disc speed, tyre slip, position
-        return PlantSample(self.k * self.dt_ns, w_e, w_c, w_v, th_e, th_c, wheel_angle, T_e,
-                           self._clutch_torque(self.x), T_s, self._gain * cap, dem, w_v * R, dw_v * R,
-                           self.clutch == STICK, self.stalled, 0.0, w_c, 0.0, wheel_angle * R)
+        return PlantSample(self.k * self.dt_ns, w_e, w_c, w_v, th_e, th_c, wheel_angle, T_e, clutch_torque, T_s,
+                           self._gain * cap, dem, w_v * R, dw_v * R, self.clutch == STICK, self.stalled, 0.0, w_c,
+                           0.0, wheel_angle * R)
 
     # -- stepping --------------------------------------------------------------------------
     def step(self, command: Command) -> PlantSample:
@@ -410,7 +430,7 @@ class ReducedDriveline:
         rate = self.rate = (next_demand - demand) / self.dt
         if not self.stalled and x[W_E] < p.stall_speed:
             self._stall()
-        u = self.target = 0.0 if self.stalled else engine_request(p, engine_cmd, x[W_E])
+        u = self.target = 0.0 if self.stalled else engine_request(p, engine_cmd, x[W_E], limit=self._limit)
 
         ee, eu, cc, cd, cr, dr = self._act
         gain, static_gain, damping, inv_ratio, load = (self._gain, self._static_gain, p.shaft_damping,
@@ -425,7 +445,8 @@ class ReducedDriveline:
         for j in range(self.substeps):
             if self._near:
                 # a guard starts at its boundary: it may cross and return within the substep
-                self._near = self._substep_located(self.k * self.dt + j * self.h, self.modes[(self.clutch, self.engine)]) > 0
+                current = self.modes[(self.clutch, self.engine)]
+                self._near = self._substep_located(self.k * self.dt + j * self.h, current) > 0
                 w_e, w_c, w_v, T_s, th_e, th_c, T_e, cap, dem = self.x
                 power = self._powers(self.x)
                 mode = None
@@ -433,9 +454,7 @@ class ReducedDriveline:
             if mode is not self.modes[(self.clutch, self.engine)]:
                 mode = self.modes[(self.clutch, self.engine)]
                 clutch, engine = self.clutch, self.engine
-                friction = self._friction()
-                kt = self._stuck_coefficients()
-                sign = _slip_sign(clutch) if clutch != STICK else 0.0
+                friction, kt, sign = mode.friction, mode.carried, mode.sign
                 (a0, a1, a2, a3, a4, a5, a6, a7, a8, a9,
                  b0, b1, b2, b3, b4, b5, b6, b7, b8, b9,
                  c0, c1, c2, c3, c4, c5, c6, c7, c8, c9,
@@ -489,16 +508,6 @@ class ReducedDriveline:
         self.k += 1
         self._sample = self._make_sample()
         return self._sample
-
-    def _stuck_coefficients(self) -> tuple[float, float, float, float]:
-        """Carried torque ``T_c = k0 (T_e + T_f) + k1 T_s + k2 w_c + k3 w_v`` in the current engine state."""
-        p = self.p
-        i, b = p.gear_ratio, p.shaft_damping
-        if self.engine == STOPPED:
-            return 0.0, 1.0 / i, b / i**2, -b / i
-        Jt = p.locked_inertia
-        return (p.driveline_inertia / Jt, i * p.engine_inertia / Jt, p.engine_inertia * b / Jt,
-                -i * p.engine_inertia * b / Jt)
 
     def _stall(self) -> None:
         self.stalled = True
