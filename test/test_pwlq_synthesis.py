@@ -103,7 +103,7 @@ def test_stick_law_from_the_continuous_value_is_unstable(config: PwlqSynthesisPa
     joint_gain = S._discrete_gain(P, A2, B2, np.diag(params.r_stick) * params.sample_time)
     joint = max(abs(np.linalg.eigvals(A2 + B2 @ joint_gain[:, :4])))
     assert own < 1.0
-    assert joint > 1.2
+    assert joint > 2.5  # measured 2.96
     del cp
 
 

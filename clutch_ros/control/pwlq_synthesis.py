@@ -59,8 +59,8 @@ The continuous V cannot serve there. Every boundary is a hyperplane
 the same form in :math:`x_2, x_3, x_4` on both sides. So :math:`V_{stick}`
 inherits the slip cell's small curvature in those states (in slip the clutch
 regulates them cheaply, in stick only the lagging engine does). With the
-paper's weights the stick law derived from it has a spectral radius of 1.32
-at 100 Hz: unstable.
+paper's weights the stick law derived from it has a spectral radius of 2.96
+at 100 Hz (four-state model): unstable.
 
 Stick is the clutch stuck: the band :math:`|x_1| \\le \\eta` stands for
 :math:`x_1 = 0`. In discrete time the stick model maps the slip to zero (the
