@@ -201,3 +201,53 @@ def test_existing_bag_is_refused(tmp_path: Path) -> None:
     text = (tmp_path / "bad.log").read_text()
     assert "exists already" in text and "Traceback" not in text
     assert (existing / "file").read_text() == "x"
+
+
+def test_best_effort_publisher_is_received_best_effort(tmp_path: Path) -> None:
+    """In process (private context): a reliable subscription never matches a best-effort publisher, so the
+    recorder re-subscribes best effort and records the publisher's QoS."""
+    import rclpy
+    import yaml
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Float64
+
+    from clutch_ros.nodes.recorder import RecorderNode
+
+    context = Context()
+    rclpy.init(context=context, args=[])
+    try:
+        recorder = RecorderNode(context=context, parameter_overrides=[
+            Parameter("bag", value=str(tmp_path / "best_effort")), Parameter("query_parameters", value=False)])
+        other = rclpy.create_node("best_effort_publisher", context=context)
+        publisher = other.create_publisher(Float64, "/driver/pedal",
+                                           QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(recorder)
+        executor.add_node(other)
+
+        def spin_until(predicate, timeout: float) -> bool:  # type: ignore[no-untyped-def]
+            end = time.monotonic() + timeout
+            while time.monotonic() < end and not predicate():
+                executor.spin_once(timeout_sec=0.02)
+            return bool(predicate())
+
+        assert spin_until(lambda: recorder.subscription_qos["/driver/pedal"] == ReliabilityPolicy.BEST_EFFORT
+                          and publisher.get_subscription_count() > 0, timeout=10)
+        spin_until(lambda: False, timeout=0.3)
+        for k in range(20):
+            publisher.publish(Float64(data=float(k)))
+            spin_until(lambda: False, timeout=0.01)
+        assert spin_until(lambda: recorder.writer.topics.get("/driver/pedal") is not None
+                          and recorder.writer.topics["/driver/pedal"].message_count == 20, timeout=5)
+        recorder.close()
+        recorder.destroy_node()
+        other.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+    topics = BagReader(tmp_path / "best_effort").topics()
+    (profile,) = yaml.safe_load(topics["/driver/pedal"].metadata["offered_qos_profiles"])
+    assert profile["reliability"] == "best_effort"
+    assert [round(m.data) for _, m in BagReader(tmp_path / "best_effort").decoded()] == list(range(20))
