@@ -231,7 +231,7 @@ def test_packaged_files_load_with_their_shapes() -> None:
     np.testing.assert_array_equal(np.asarray(paper.slip)[1, :4], [-0.1999, -5.1784, -0.0179, -0.1036])
     assert synthesized.nstates == 5 and synthesized.actuator_tau == pytest.approx(PLANT.clutch_actuator_tau)
     assert len(synthesized.integral[0]) == 8  # type: ignore[index]
-    assert "citation" in paper.document and "Int" in paper.document["citation"]
+    assert "Hybrid optimal control of dry clutch engagement" in paper.document["citation"]
 
 
 # ---------------------------------------------------------------------------- the step law
