@@ -73,8 +73,8 @@ def _nodes(context):
     def interrupt(action):
         return EmitEvent(event=SignalProcess(signal_number=signal.SIGINT, process_matcher=matches_action(action)))
 
-    # The interpreter running this launch file imports clutch_ros on every install layout; the
-    # 'clutch_ros' console script is not on PATH in a colcon install (it lives in lib/clutch_ros).
+    # The interpreter running this launch file imports clutch_ros in every install layout,
+    # whether or not the 'clutch_ros' console script is on PATH.
     analyze = ExecuteProcess(cmd=[sys.executable, "-m", "clutch_ros", "analyze", bag,
                                   "--plot", os.path.join(bag, "launch.png")], output="screen")
     nodes = [recorder, reference] if open_loop else [recorder, reference, control]
