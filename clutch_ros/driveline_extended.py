@@ -194,6 +194,10 @@ class ExtendedDriveline:
         self._gain = p.clutch_mu / p.clutch_mu_nominal
         self._static_gain = p.static_mu / p.clutch_mu_nominal
         self.tolerance = 1e-10 * (1.0 + p.clutch_torque_max)
+        # RK4 stage times of a regular substep grid (sample-relative) and the actuator decays there
+        self._stage_times = [0.5 * m * self.h for m in range(2 * substeps + 1)]
+        self._decay_engine = [math.exp(-t / p.engine_tau) for t in self._stage_times]
+        self._decay_actuator = [math.exp(-t / p.clutch_actuator_tau) for t in self._stage_times]
         self.reset()
 
     # -- state -----------------------------------------------------------------------------
@@ -277,9 +281,10 @@ class ExtendedDriveline:
             self._stall()
         self.target = 0.0 if self.stalled else engine_request(p, engine_cmd, self.y[W_E])
         start = (self.T_e, self.cap, self.demand)
+        self._stage_actuators(start)
         h = self.h
         for j in range(self.substeps):
-            self._substep(j * h, h, start)
+            self._substep(j * h, h, start, j)
         self.T_e, self.cap, _ = self._actuators(start, self.dt)
         self.demand = next_demand
         self.k += 1
@@ -301,13 +306,30 @@ class ExtendedDriveline:
         return actuator_response(self.p, engine_torque=T_e, engine_target=self.target, capacity=cap,
                                  demand=demand, demand_rate=self.rate, elapsed=elapsed)
 
-    def _rk4(self, y: list[float], t: float, span: float,
-             start: tuple[float, float, float]) -> tuple[list[float], list[float]]:
-        """One RK4 step of length ``span`` from sample-relative time ``t``; returns (state, work increments)."""
+    def _stage_actuators(self, start: tuple[float, float, float]) -> None:
+        """Engine torque and capacity at the stage times of the regular substeps of this sample."""
+        T_e, cap, demand = start
+        u, rate, tau_a = self.target, self.rate, self.p.clutch_actuator_tau
+        self._stage_torque = [u + (T_e - u) * q for q in self._decay_engine]
+        offset = cap - demand + rate * tau_a
+        self._stage_capacity = [demand + rate * (t - tau_a) + offset * q
+                                for t, q in zip(self._stage_times, self._decay_actuator)]
+
+    def _rk4(self, y: list[float], t: float, span: float, start: tuple[float, float, float],
+             stage: int | None = None) -> tuple[list[float], list[float]]:
+        """One RK4 step of length ``span`` from sample-relative time ``t``; returns (state, work increments).
+
+        ``stage`` is the index of a regular substep, whose actuator values are precomputed.
+        """
         rhs, clutch, engine = self.rhs, self.clutch, self.engine
-        Te0, c0, _ = self._actuators(start, t)
-        Te1, c1, _ = self._actuators(start, t + 0.5 * span)
-        Te2, c2, _ = self._actuators(start, t + span)
+        if stage is None:
+            Te0, c0, _ = self._actuators(start, t)
+            Te1, c1, _ = self._actuators(start, t + 0.5 * span)
+            Te2, c2, _ = self._actuators(start, t + span)
+        else:
+            m = 2 * stage
+            Te0, Te1, Te2 = self._stage_torque[m:m + 3]
+            c0, c1, c2 = self._stage_capacity[m:m + 3]
         half = 0.5 * span
         k1 = rhs(y, Te0, c0, clutch, engine)
         k2 = rhs([a + half * b for a, b in zip(y, k1)], Te1, c1, clutch, engine)
@@ -331,11 +353,13 @@ class ExtendedDriveline:
             guards.append(y[W_E])
         return guards
 
-    def _substep(self, t: float, span: float, start: tuple[float, float, float]) -> None:
+    def _substep(self, t: float, span: float, start: tuple[float, float, float], stage: int) -> None:
         y = self.y
         events = 0
+        regular: int | None = stage
         while span > 0.0:
-            y1, work = self._rk4(y, t, span, start)
+            y1, work = self._rk4(y, t, span, start, regular)
+            regular = None
             guards = self._guards(y1, t + span, start)
             tripped = [n for n, g in enumerate(guards) if (g <= 0.0 if self.clutch != STICK or n >= 2 else g < 0.0)]
             if not tripped or events >= self.MAX_EVENTS_PER_SUBSTEP:

@@ -1,7 +1,9 @@
 """Reduced driveline core: exact per-mode discretization with located mode switches.
 
 The reduced model of the paper (section 3.2, SPEC section 2) with the clutch
-actuator, the engine torque lag and a constant wheel load (grade). Within one
+actuator, the engine torque lag and a constant wheel load from the road grade,
+``T_load = m g sin(grade) R_w``. Rolling resistance and air drag, small at
+launch speeds (the paper neglects them here), are left to the extended model. Within one
 sample the inputs are held, and in each mode (slip with either sign, stick;
 engine running, stalled or stopped) the model is linear, so one substep is an
 exact matrix-exponential map. A switch (lock, breakaway, engine stop) inside a

@@ -319,6 +319,17 @@ def test_engine_request_is_limited_and_lagged(request_torque):
         assert s.engine_torque >= p.engine_torque_min - 1e-9
 
 
+def test_precomputed_full_load_curve_matches_the_parameters():
+    from clutch_ros.driveline_base import TorqueLimit
+
+    for p in (DrivelineParams(), DrivelineParams(engine_curve_speed=(50.0, 120.0, 300.0),
+                                                 engine_curve_factor=(0.5, 1.0, 0.8), engine_torque_max=210.0)):
+        limit = TorqueLimit(p)
+        speeds = np.concatenate([np.linspace(-10.0, 800.0, 997), p.engine_curve_speed])
+        np.testing.assert_allclose([limit(w) for w in speeds], [p.engine_torque_limit(w) for w in speeds],
+                                   rtol=1e-14)
+
+
 # -- actuator, stamps, API -------------------------------------------------------------------
 
 def test_clutch_actuator_rate_limit_and_true_friction():
@@ -506,3 +517,22 @@ def test_batch_rejects_bad_input():
     batch.reset()
     with pytest.raises(ValueError, match="launch 1"):
         batch.step([1.0, float("nan"), 1.0], 0.0)
+
+
+def test_shaft_law_holds_on_the_samples():
+    """T_s' = k_s (w_c / i - w_v): the shaft torque is the integral of the sampled twist rate.
+
+    Reduced model only: in the extended one the damper rings above the 50 Hz
+    Nyquist rate of the samples, so their quadrature cannot follow it.
+    """
+    from scipy.integrate import cumulative_simpson
+
+    p = DrivelineParams()
+    plant = Driveline(p)
+    plant.reset()
+    samples = run(plant, open_loop_profile, LAUNCH_SAMPLES)
+    t = np.array([s.time for s in samples])
+    twist_rate = np.array([s.clutch_speed / p.gear_ratio - s.wheel_speed for s in samples])
+    shaft = np.array([s.shaft_torque for s in samples])
+    integrated = p.shaft_stiffness * cumulative_simpson(twist_rate, x=t, initial=0.0)
+    np.testing.assert_allclose(integrated, shaft - shaft[0], atol=2e-3 * np.abs(shaft).max())
