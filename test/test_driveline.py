@@ -181,6 +181,22 @@ def test_agrees_with_event_located_solve_ivp(name):
         assert kinds[-1] == "breakaway"
 
 
+def test_exact_map_does_not_depend_on_the_substep():
+    """One 10 ms matrix exponential or eight 1.25 ms ones: the same launch, the same lock instant."""
+    p = DrivelineParams(grade=0.03)
+    results, locks = [], []
+    for substeps in (1, 4, 8):
+        plant = Driveline(p, substeps=substeps)
+        plant.reset()
+        samples = run(plant, open_loop_profile, LAUNCH_SAMPLES)
+        results.append(np.array([[s.engine_speed, s.clutch_speed, s.wheel_speed, s.shaft_torque, s.engine_angle,
+                                  s.clutch_angle, s.wheel_angle] for s in samples]))
+        locks.append([e.time for e in plant.events])
+    for other, lock in zip(results[1:], locks[1:]):
+        np.testing.assert_allclose(other, results[0], rtol=1e-9, atol=1e-9 * np.abs(results[0]).max())
+        np.testing.assert_allclose(lock, locks[0], atol=1e-12)
+
+
 def test_lock_is_located_inside_a_step():
     p = DrivelineParams()
     plant = Driveline(p)
