@@ -29,22 +29,19 @@ launches at once with a leading launch axis, for sweeps.
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 from .driveline_base import (CLUTCH_STATES, SLIP_NEGATIVE, SLIP_POSITIVE, STICK, CommandError, EnergyAccount,
                              ModeEvent, PlantSample)
 from .driveline_batch import BatchEvent, BatchSample, DrivelineBatch
+from .driveline_extended import ExtendedDriveline, extended_rhs
 from .driveline_reduced import ReducedDriveline, reduced_mechanics, reduced_rhs, stuck_clutch_torque
 from .params import DrivelineParams
-
-if TYPE_CHECKING:
-    from .driveline_extended import ExtendedDriveline
 from .signals import Command, Measurement
 
 __all__ = [
     "Driveline", "PlantSample", "EnergyAccount", "ModeEvent", "CommandError", "open_loop_profile",
     "DrivelineBatch", "BatchSample", "BatchEvent",
-    "reduced_mechanics", "reduced_rhs", "stuck_clutch_torque",
+    "reduced_mechanics", "reduced_rhs", "stuck_clutch_torque", "extended_rhs",
     "SLIP_POSITIVE", "SLIP_NEGATIVE", "STICK", "CLUTCH_STATES",
     "OPEN_LOOP_ENGINE_TORQUE", "OPEN_LOOP_CLUTCH_TORQUE", "OPEN_LOOP_RAMP_TIME",
 ]
@@ -75,8 +72,6 @@ class Driveline:
         if params.plant_model == "reduced":
             self._core: ReducedDriveline | ExtendedDriveline = ReducedDriveline(params, substeps=substeps or 4)
         else:
-            from .driveline_extended import ExtendedDriveline
-
             self._core = ExtendedDriveline(params, substeps=substeps or 10)
 
     def reset(self, engine_speed: float | None = None, vehicle_speed: float | None = None) -> PlantSample:
