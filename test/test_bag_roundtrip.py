@@ -177,3 +177,38 @@ def test_trace_bag_opens_in_rosbags(tmp_path: Path) -> None:
     expected = synthetic()
     np.testing.assert_array_equal([s.velocity[1] for s in states], expected.clutch_speed)
     assert [list(s.name) for s in states[:1]] == [["engine", "clutch", "wheel"]]
+
+
+def test_direct_cdr_readers_agree_with_the_schema_decoder(wire_bytes: dict[str, list[bytes]]) -> None:
+    """Two methods: the struct-based readers load_trace uses, and mcap_ros2's schema-driven decoder."""
+    from mcap.records import Schema
+    from mcap_ros2.decoder import DecoderFactory
+
+    from clutch_ros.bag import cdr
+    from clutch_ros.bag.schema import message_definition
+
+    types = {t.name: t.type for t in TOPICS}
+    factory = DecoderFactory()
+    for schema_id, (name, items) in enumerate(wire_bytes.items(), start=1):  # the factory caches by schema id
+        schema = Schema(id=schema_id, name=types[name], encoding="ros2msg", data=message_definition(types[name]).encode())
+        decode = factory.decoder_for("cdr", schema)
+        for data in items:
+            msg = decode(data)
+            if types[name] == "sensor_msgs/msg/JointState":
+                stamp, names, position, velocity, effort = cdr.joint_state(data)
+                assert (names, list(position), list(velocity), list(effort)) == (
+                    list(msg.name), list(msg.position), list(msg.velocity), list(msg.effort))
+            elif name in ("/vehicle/twist", "/vehicle/accel"):
+                stamp, x = cdr.vector_stamped(data)
+                assert x == (msg.twist if name == "/vehicle/twist" else msg.accel).linear.x
+            elif types[name] == "diagnostic_msgs/msg/DiagnosticArray":
+                stamp, statuses = cdr.diagnostic_array(data)
+                assert statuses == [(s.name, {kv.key: kv.value for kv in s.values}) for s in msg.status]
+            elif name == "/clock":
+                stamp = cdr.clock(data)
+            else:
+                continue
+            header = msg.clock if name == "/clock" else msg.header.stamp
+            assert stamp == header.sec * 1_000_000_000 + header.nanosec
+    with pytest.raises(cdr.CdrError):
+        cdr.joint_state(wire_bytes["/driveline/joint_states"][0][:40])

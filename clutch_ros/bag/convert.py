@@ -29,7 +29,8 @@ from mcap_ros2._dynamic import serialize_dynamic
 from ..topics import JOINTS, REFERENCE_FIELDS, TOPICS, topic
 from ..trace import DEFAULT_LOCK_BAND, RunTrace
 from .metadata import RUN_RECORD, parse_record
-from .reader import BagError, BagReader
+from . import cdr
+from .reader import BagError, BagReader, CorruptBagError
 from .schema import message_definition
 from .writer import BagWriter
 
@@ -255,27 +256,23 @@ def load_trace(source: str | Path | BagReader, *, require: Sequence[str] = (STAT
     controller: dict[int, dict[str, str]] = {}
     wanted = [STATE_TOPIC, COMMAND_TOPIC, REFERENCE_TOPIC, "/vehicle/twist", "/vehicle/accel",
               "/driveline/status", "/controller/status"]
-    for bag_message, msg in reader.decoded(wanted):
-        name = bag_message.topic
-        ns = stamp_of(msg)
+    for name, ns, content in _contents(reader, wanted):
         if name == STATE_TOPIC:
-            state[ns] = (_named(msg.name, msg.velocity, JOINTS) + _named(msg.name, msg.effort, JOINTS))
+            names, _, velocity, effort = content
+            state[ns] = _named(names, velocity, JOINTS) + _named(names, effort, JOINTS)
         elif name == COMMAND_TOPIC:
-            command[ns] = _named(msg.name, msg.effort, ("clutch", "engine"))
+            command[ns] = _named(content[0], content[3], ("clutch", "engine"))
         elif name == REFERENCE_TOPIC:
-            reference[ns] = _named(msg.name, msg.position, REFERENCE_FIELDS)
+            reference[ns] = _named(content[0], content[1], REFERENCE_FIELDS)
         elif name == "/vehicle/twist":
-            twist[ns] = float(msg.twist.linear.x)
+            twist[ns] = content
         elif name == "/vehicle/accel":
-            accel[ns] = float(msg.accel.linear.x)
-        elif name == "/driveline/status":
-            values = status_values(msg, "plant")
+            accel[ns] = content
+        else:
+            wanted_status = "plant" if name == "/driveline/status" else "controller"
+            values = next((v for status, v in content if status == wanted_status), None)
             if values is not None:
-                plant[ns] = values
-        elif name == "/controller/status":
-            values = status_values(msg, "controller")
-            if values is not None:
-                controller[ns] = values
+                (plant if name == "/driveline/status" else controller)[ns] = values
 
     stamps = np.array(sorted(state), dtype=np.int64)
     n = stamps.size
@@ -319,6 +316,50 @@ def load_trace(source: str | Path | BagReader, *, require: Sequence[str] = (STAT
         fallback=exact(controller, lambda v: _flag(v.get("fallback")), False, bool),
         strategy=exact(controller, lambda v: v.get("strategy", ""), "", object),
         metadata=metadata, lock_band=band)
+
+
+_FAST = {
+    "sensor_msgs/msg/JointState": "joint_state",
+    "geometry_msgs/msg/TwistStamped": "vector",
+    "geometry_msgs/msg/AccelStamped": "vector",
+    "diagnostic_msgs/msg/DiagnosticArray": "diagnostic",
+}
+
+
+def _contents(reader: BagReader, topics: Sequence[str]) -> Iterator[tuple[str, int, Any]]:
+    """``(topic, stamp_ns, content)`` of the trace topics: ``(names, position, velocity, effort)`` for joint
+    states, ``linear.x`` for twist and accel, ``[(status name, {key: value})]`` for diagnostics.
+
+    The contract types are unpacked directly (:mod:`clutch_ros.bag.cdr`); any other type recorded on
+    these topics goes through the schema-driven decoder.
+    """
+    for message in reader.messages(topics):
+        kind = _FAST.get(message.type)
+        try:
+            if kind == "joint_state":
+                ns, names, position, velocity, effort = cdr.joint_state(message.data)
+                yield message.topic, ns, (names, position, velocity, effort)
+            elif kind == "vector":
+                yield (message.topic, *cdr.vector_stamped(message.data))
+            elif kind == "diagnostic":
+                yield (message.topic, *cdr.diagnostic_array(message.data))
+            else:
+                yield message.topic, *_generic(reader, message)
+        except cdr.CdrError as exc:
+            raise CorruptBagError(f"a {message.type} message on {message.topic} at log time "
+                                  f"{message.log_time_ns} ns cannot be read: {exc}") from None
+
+
+def _generic(reader: BagReader, message: Any) -> tuple[int, Any]:
+    msg = reader.decode(message)
+    ns = stamp_of(msg)
+    if hasattr(msg, "status"):
+        return ns, [(s.name, {kv.key: kv.value for kv in s.values}) for s in msg.status]
+    if hasattr(msg, "twist"):
+        return ns, float(msg.twist.linear.x)
+    if hasattr(msg, "accel"):
+        return ns, float(msg.accel.linear.x)
+    return ns, (list(msg.name), list(msg.position), list(msg.velocity), list(msg.effort))
 
 
 def _lock_band(metadata: Mapping[str, Any]) -> float:

@@ -209,6 +209,13 @@ class BagReader:
             yield (BagMessage(channel.topic, self.type_of(m.channel_id), m.log_time, m.publish_time,
                               m.sequence, bytes(m.data)), decoder(m.data))
 
+    def decode(self, message: BagMessage) -> Any:
+        """The decoded form of one message from :meth:`messages`."""
+        for cid, channel in self.channels.items():
+            if channel.topic == message.topic:
+                return self._decoder(cid)(message.data)
+        raise CorruptBagError(f"topic {message.topic!r} is not in {str(self.file_path)!r}")
+
     def _decoder(self, channel_id: int) -> Callable[[bytes], Any]:
         decoder = self._decoders.get(channel_id)
         if decoder is None:
