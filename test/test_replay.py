@@ -288,6 +288,38 @@ def test_stamp_timing_plays_a_fast_recording_at_simulation_speed(tmp_path: Path)
     assert states.arrival[-1] - states.arrival[0] == pytest.approx(0.99, abs=0.15)  # not the 0.099 s of log time
 
 
+@pytest.mark.ros
+@pytest.mark.slow
+def test_loop_repeats_until_sigint(tmp_path: Path) -> None:
+    from sensor_msgs.msg import JointState
+
+    trace = with_commands(plant_run(n=50), "pi")
+    bag = write_trace(trace, tmp_path / "recorded")  # 0.49 s of log time
+    proc = start_replay(tmp_path, str(bag), "--loop", "--rate", "2", "--topics", "/driveline/joint_states",
+                        "--wait-for-subscribers", "1")
+
+    def stop_later() -> None:
+        time.sleep(2.5)
+        os.kill(proc.pid, signal.SIGINT)
+
+    import threading
+
+    stopper = threading.Thread(target=stop_later)
+    stopper.start()
+    try:
+        got = listen({"/driveline/joint_states": JointState}, proc, timeout=30)
+        assert proc.wait(timeout=10) == 0
+    finally:
+        stopper.join()
+        end(proc)
+    log = (tmp_path / "replay.log").read_text()
+    assert "Traceback" not in log and "messages from" in log
+    stamps = got["/driveline/joint_states"].stamps
+    assert len(stamps) > 2 * 50  # several passes in 2.5 s at 0.245 s per pass
+    expected = [int(round(t * 1e9)) for t in trace.time]
+    assert stamps[:100] == expected + expected  # each pass starts from the first sample again
+
+
 def test_replay_refuses_unknown_topics(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     bag = write_trace(with_commands(plant_run(n=20), "pi"), tmp_path / "recorded")
     assert replay([str(bag), "--topics", "/nope"]) == 1
