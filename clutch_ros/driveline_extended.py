@@ -33,7 +33,8 @@ vehicle at rest is not pushed backwards. Stuck (w_e = w_f) the clutch carries
 ``T_c = (J_f T_e + J_e T_d) / (J_e + J_f)`` and breaks away when that exceeds
 the static capacity, as in the reduced model. Integration is classical RK4 on
 fixed substeps; a lock, breakaway or engine stop inside a substep is located
-by root finding on the RK4 step length. The actuator states (engine torque,
+by root finding on the RK4 step length; the substep after a switch is checked
+in four pieces. The actuator states (engine torque,
 clutch capacity and set point) follow their exact solution within a sample.
 ECU quantities (torque limits, idle governor, stall check, actuator rate
 limit) are evaluated once per sample.
@@ -181,6 +182,7 @@ class ExtendedDriveline:
     """The extended plant, stepped one sample at a time (see :class:`clutch_ros.driveline.Driveline`)."""
 
     MAX_EVENTS_PER_SUBSTEP = 8
+    NEAR_PIECES = 4
 
     def __init__(self, params: DrivelineParams, *, substeps: int = 10) -> None:
         if substeps < 1:
@@ -228,6 +230,7 @@ class ExtendedDriveline:
             torque = self._stuck_torque(self.y, self.T_e)
             if abs(torque) > self._static_gain * self.cap + self.tolerance:
                 self.clutch = SLIP_POSITIVE if torque > 0.0 else SLIP_NEGATIVE
+        self._near = True
         self._work = [0.0] * 6
         self._energy0 = self._stored(self.y)
         self._sample = self._make_sample()
@@ -293,6 +296,7 @@ class ExtendedDriveline:
 
     def _stall(self) -> None:
         self.stalled = True
+        self._near = True
         self.T_e = 0.0
         self.events.append(ModeEvent(self.k * self.dt, "stall",
                                      self.rhs.clutch_torque(self.y, 0.0, self.cap, self.clutch, self.engine),
@@ -354,6 +358,17 @@ class ExtendedDriveline:
         return guards
 
     def _substep(self, t: float, span: float, start: tuple[float, float, float], stage: int) -> None:
+        """One substep; after a switch, in :attr:`NEAR_PIECES` checked pieces (a guard that has just
+        become active may cross and return within a substep)."""
+        if self._near:
+            piece = span / self.NEAR_PIECES
+            events = sum(self._advance(t + q * piece, piece, start, None) for q in range(self.NEAR_PIECES))
+        else:
+            events = self._advance(t, span, start, stage)
+        self._near = events > 0
+
+    def _advance(self, t: float, span: float, start: tuple[float, float, float], stage: int | None) -> int:
+        """RK4 over ``span`` with located switches; returns the number of switches."""
         y = self.y
         events = 0
         regular: int | None = stage
@@ -365,7 +380,7 @@ class ExtendedDriveline:
             if not tripped or events >= self.MAX_EVENTS_PER_SUBSTEP:
                 self._add_work(work)
                 self.y = y1
-                return
+                return events
             tau, which = self._locate(y, t, span, start, tripped)
             if tau > 0.0:
                 y, work = self._rk4(y, t, tau, start)
@@ -375,6 +390,7 @@ class ExtendedDriveline:
             t += tau
             span -= tau
         self.y = y
+        return events
 
     def _add_work(self, work: Sequence[float]) -> None:
         acc = self._work

@@ -11,6 +11,10 @@ substep is located by root finding on the exact solution, written as its
 Taylor polynomial in time, and the rest of the substep is integrated in the
 new mode.
 
+Guards are checked at the end of each substep (2.5 ms by default) and, for
+the substep after a switch, on a fine grid of the exact solution; a guard that
+crosses and returns within one substep far from any switch is not seen.
+
 State ``x`` (9 entries, see :data:`STATE_NAMES`) and held inputs ``u``
 (4 entries, :data:`INPUT_NAMES`); :func:`reduced_rhs` gives ``x' = f(x, u)`` for
 a mode.
