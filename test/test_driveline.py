@@ -197,6 +197,31 @@ def test_exact_map_does_not_depend_on_the_substep():
         np.testing.assert_allclose(lock, locks[0], atol=1e-12)
 
 
+@pytest.mark.parametrize("seed", range(8))
+def test_switches_do_not_depend_on_the_guard_check_grid(seed):
+    """Wobbling clutch demands with many switches: checking guards every 2.5 ms or every 0.3 ms
+    finds the same switches at the same instants."""
+    rng = np.random.default_rng(seed)
+    p = DrivelineParams(clutch_mu=float(rng.uniform(0.12, 0.25)), static_friction_ratio=float(rng.uniform(1.0, 1.4)),
+                        grade=float(rng.uniform(-0.05, 0.15)))
+    base, wobble, frequency = rng.uniform(50, 90), rng.uniform(50, 80), rng.uniform(1, 3)
+    engine = rng.uniform(30, 60)
+
+    def commands(t: float) -> Command:
+        clutch = base * min(1.0, t / 0.5) + wobble * math.sin(2 * math.pi * frequency * t)
+        return Command(clutch_torque=max(0.0, clutch), engine_torque=engine * min(1.0, t / 0.3))
+
+    events = []
+    for substeps in (4, 32):
+        plant = Driveline(p, substeps=substeps)
+        plant.reset()
+        run(plant, commands, 500)
+        events.append(plant.events)
+    assert len(events[0]) >= 7
+    assert [e.kind for e in events[0]] == [e.kind for e in events[1]]
+    np.testing.assert_allclose([e.time for e in events[0]], [e.time for e in events[1]], atol=1e-9)
+
+
 def test_lock_is_located_inside_a_step():
     p = DrivelineParams()
     plant = Driveline(p)
