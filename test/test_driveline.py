@@ -510,6 +510,23 @@ def test_extended_vehicle_at_rest_stays_at_rest():
         assert abs(s.vehicle_speed) < 1e-9 and abs(s.wheel_speed) < 1e-9 and abs(s.tyre_slip) < 1e-9
 
 
+def test_extended_vehicle_rolls_back_on_a_grade_with_the_clutch_open():
+    """From standstill through zero speed: the tyre slip state stays bounded and the rolling
+    acceleration is the analytic one, (m g sin(grade) - f_r m g cos(grade)) / m_eff."""
+    p = DrivelineParams(plant_model="extended", grade=0.05)
+    plant = Driveline(p)
+    plant.reset(engine_speed=p.idle_speed)
+    samples = run(plant, lambda t: Command(clutch_torque=0.0, engine_torque=0.0), 300)
+    i, R, m, g = p.gear_ratio, p.wheel_radius, p.vehicle_mass, p.gravity
+    rotating = p.wheel_inertia + p.driveline_inertia + p.disc_inertia * i**2  # all turn with the wheel
+    m_eff = m + rotating / R**2
+    expected = -(m * g * math.sin(p.grade) - p.rolling_resistance * m * g * math.cos(p.grade)) / m_eff
+    v1, v2 = samples[100].vehicle_speed, samples[300].vehicle_speed
+    np.testing.assert_allclose((v2 - v1) / 2.0, expected, rtol=2e-3)
+    assert max(abs(s.tyre_slip) for s in samples) < 0.01
+    assert all(s.wheel_speed <= 1e-9 for s in samples[1:])
+
+
 # -- batch -----------------------------------------------------------------------------------
 
 def test_batch_agrees_with_scalar_launches():
