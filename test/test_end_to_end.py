@@ -72,31 +72,26 @@ def test_pwlq_on_the_extended_plant_locks_without_stalling(nodes, tmp_path):
     assert not m["stalled"] and m["min_engine_rpm"] > 700.0, m
 
 
-def _constraints_held(trace, design: DrivelineParams, w_e_min: float) -> None:  # type: ignore[no-untyped-def]
-    dt = design.sample_time
-    assert np.all(trace.engine_speed >= w_e_min - 1e-6)
-    assert np.all(trace.clutch_demand >= -1e-9) and np.all(trace.clutch_demand <= design.clutch_torque_max + 1e-9)
-    limits = np.array([design.engine_torque_limit(w) for w in trace.engine_speed])
-    assert np.all(trace.engine_request <= limits + 1e-9)
-    assert np.all(trace.engine_request >= design.engine_torque_min - 1e-9)
-    del dt
+def test_explicit_mpc_through_the_nodes_locks_holds_its_constraints_and_matches_online_mpc(nodes, tmp_path):
+    from clutch_ros.mpc.problem import load_config
 
-
-def test_explicit_mpc_through_the_nodes_locks_and_matches_online_mpc(nodes, tmp_path):
-    from clutch_ros.mpc import load_problem_config
-
-    config = load_problem_config()
+    config = load_config(Path(__file__).resolve().parents[1] / "config" / "empc.yaml")
     empc, e_trace = launch(nodes, tmp_path, "empc", "--controller", "empc", "--duration", "3.0")
     mpc, m_trace = launch(nodes, tmp_path, "mpc", "--controller", "mpc", "--duration", "3.0")
     assert empc["lockup_time_s"] is not None and empc["lockup_time_s"] <= 1.5, empc
-    _constraints_held(e_trace, DrivelineParams(), config.engine_speed_min)
-    dt = DrivelineParams().sample_time
-    du_c = np.abs(np.diff(e_trace.clutch_demand[: int(empc["lockup_time_s"] / dt)]))
-    assert np.all(du_c <= config.delta_u_max[0] + 1e-6)
+    assert empc["infeasible_steps"] == 0 and empc["fallback_steps"] == 0, empc
+    dt = config.sample_time
+    slipping = ~e_trace.locked
+    demand = np.column_stack([e_trace.clutch_demand, e_trace.engine_request])
+    assert np.all(e_trace.engine_speed >= config.engine_speed_min - 1e-6)
+    assert np.all(demand >= np.array(config.input_min) - 1e-9)
+    assert np.all(demand <= np.array(config.input_max) + 1e-9)
+    moves = np.diff(demand, axis=0)[slipping[1:]]
+    assert np.all(moves >= np.array(config.input_rate_min) * dt - 1e-6)
+    assert np.all(moves <= np.array(config.input_rate_max) * dt + 1e-6)
     for field in ("clutch_demand", "engine_request", "engine_speed", "shaft_torque"):
         np.testing.assert_allclose(getattr(e_trace, field), getattr(m_trace, field), rtol=0, atol=1e-6,
                                    err_msg=field)
-    assert empc["infeasible_steps"] == 0 and empc["fallback_steps"] == 0
 
 
 @pytest.mark.parametrize("offset", [10.0, -10.0])
