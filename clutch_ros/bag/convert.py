@@ -209,6 +209,11 @@ def _number(text: str | None, default: float = math.nan) -> float:
         return default
 
 
+def _integer(text: str | None) -> int:
+    value = _number(text)
+    return int(value) if math.isfinite(value) else -1
+
+
 def _mode(text: str | None) -> int:
     if text is None:
         return -1
@@ -310,7 +315,7 @@ def load_trace(source: str | Path | BagReader, *, require: Sequence[str] = (STAT
         vehicle_speed=exact(twist, float, math.nan, float), vehicle_accel=exact(accel, float, math.nan, float),
         locked=locked, stalled=stalled,
         controller_mode=exact(controller, lambda v: _mode(v.get("mode")), -1, np.int64),
-        controller_region=exact(controller, lambda v: int(_number(v.get("region"), -1)), -1, np.int64),
+        controller_region=exact(controller, lambda v: _integer(v.get("region")), -1, np.int64),
         compute_time_us=exact(controller, lambda v: _number(v.get("compute_time_us")), math.nan, float),
         infeasible=exact(controller, lambda v: _flag(v.get("infeasible")), False, bool),
         fallback=exact(controller, lambda v: _flag(v.get("fallback")), False, bool),
