@@ -253,6 +253,8 @@ class RecorderNode(Node):
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = [sys.argv[0]] + list(sys.argv[1:] if argv is None else argv)
+    # rclpy's own handlers would shut the context down at once and drop what DDS still holds;
+    # here a signal starts a short drain, then the bag is closed and rclpy shut down.
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     node: RecorderNode | None = None
     code = 0
