@@ -14,12 +14,11 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 import rclpy
-from rcl_interfaces.msg import ParameterDescriptor, ParameterEvent, ParameterType
-from rcl_interfaces.srv import GetParameters, ListParameters
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException, ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.parameter import Parameter, parameter_value_to_python
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
@@ -28,6 +27,7 @@ from ..bag.metadata import CONFIG_RECORD, RUN_RECORD, provenance
 from ..bag.writer import BagWriter, BagWriteError
 from ..params import ParameterError, ParamsBase, spec
 from ..topics import TOPICS
+from .parameter_watch import ParameterWatch
 from .ros_params import ParameterSet
 
 RECEIVE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
@@ -111,15 +111,10 @@ class RecorderNode(Node):
             "start_time": dt.datetime.now(dt.timezone.utc).isoformat(), **provenance()})
         self.subscriptions_by_topic: dict[str, Any] = {}
         self.subscription_qos: dict[str, ReliabilityPolicy] = {}
-        self.parameters: dict[str, dict[str, Any]] = {}
-        self.parameter_changes: list[dict[str, Any]] = []
-        self._queried: set[str] = set()
-        self._param_clients: dict[str, tuple[Any, Any]] = {}
         self.stop_at: float | None = None
         self.closed = False
         self._subscribe_known()
-        if s.query_parameters:
-            self.create_subscription(ParameterEvent, "/parameter_events", self._on_parameter_event, 100)
+        self.watch = ParameterWatch(self) if s.query_parameters else None
         self.create_timer(0.1, self._tick)
         self.create_timer(0.5, self._discover)
         self.get_logger().info(f"recording {len(self.wanted)} topics to {path}")
@@ -180,50 +175,8 @@ class RecorderNode(Node):
                 self.get_logger().info(f"{name} has a best-effort publisher: receiving it best effort")
                 self.destroy_subscription(self.subscriptions_by_topic.pop(name))
                 self._subscribe(name, type_name)
-        if self.settings.query_parameters:
-            for node_name, namespace in self.get_node_names_and_namespaces():
-                full = (namespace.rstrip("/") + "/" + node_name)
-                if full != self.get_fully_qualified_name() and full not in self._queried:
-                    self._query_parameters(full)
-
-    # -- parameters of the other nodes ------------------------------------------------------
-    def _query_parameters(self, node: str) -> None:
-        """List and get the parameters of ``node`` once its parameter services are discovered."""
-        clients = self._param_clients.get(node)
-        if clients is None:
-            clients = (self.create_client(ListParameters, f"{node}/list_parameters"),
-                       self.create_client(GetParameters, f"{node}/get_parameters"))
-            self._param_clients[node] = clients
-        lister, getter = clients
-        if not lister.service_is_ready() or not getter.service_is_ready():
-            return
-        self._queried.add(node)
-
-        def got_names(future: Any) -> None:
-            names = list(future.result().result.names) if future.result() is not None else []
-            getter.call_async(GetParameters.Request(names=names)).add_done_callback(
-                lambda f: got_values(f, names))
-
-        def got_values(future: Any, names: list[str]) -> None:
-            if future.result() is not None:
-                values = [parameter_value_to_python(v) for v in future.result().values]
-                # values already updated by parameter events are newer than this answer
-                self.parameters[node] = {**dict(zip(names, values)), **self.parameters.get(node, {})}
-
-        lister.call_async(ListParameters.Request()).add_done_callback(got_names)
-
-    def _on_parameter_event(self, event: ParameterEvent) -> None:
-        if event.node == self.get_fully_qualified_name():
-            return
-        stamp = event.stamp.sec * 1_000_000_000 + event.stamp.nanosec
-        known = self.parameters.setdefault(event.node, {})
-        for p in event.new_parameters:
-            known[p.name] = parameter_value_to_python(p.value)
-        for p in event.changed_parameters:
-            value = parameter_value_to_python(p.value)
-            self.parameter_changes.append({"time_ns": stamp, "node": event.node, "name": p.name,
-                                           "previous": known.get(p.name), "value": value})
-            known[p.name] = value
+        if self.watch is not None:
+            self.watch.discover()
 
     # -- shutdown ------------------------------------------------------------------------------
     def request_stop(self, signum: int, _frame: Any = None) -> None:
@@ -239,10 +192,12 @@ class RecorderNode(Node):
         if self.closed:
             return
         self.closed = True
-        strategy_changes = [c for c in self.parameter_changes if c["name"] == "strategy"]
-        controller = self.parameters.get("/controller", {})
+        parameters = self.watch.parameters if self.watch is not None else {}
+        changes = self.watch.changes if self.watch is not None else []
+        strategy_changes = [c for c in changes if c["name"] == "strategy"]
+        controller = parameters.get("/controller", {})
         self.writer.add_metadata(RUN_RECORD, {
-            "parameters": self.parameters, "parameter_changes": self.parameter_changes,
+            "parameters": parameters, "parameter_changes": changes,
             "strategy_changes": strategy_changes, "controller": str(controller.get("strategy", "")),
             "message_counts": {n: t.message_count for n, t in self.writer.topics.items()},
             "stop_time": dt.datetime.now(dt.timezone.utc).isoformat()})
