@@ -10,6 +10,10 @@ sections already in the file are kept):
   profile and 300 steps) as a multiple of real time, median of several runs.
   Target: the reduced core at >= 300x real time.
 * ``batch``: 1000 reduced launches stepped together by ``DrivelineBatch``.
+* ``node``: the real-time plant node (``mode:=realtime``, open loop) for 60 s:
+  the lateness of every sample against its absolute deadline as the node
+  reports it (p50, p99, max), missed deadlines, and the period between
+  arrivals at a subscriber in another process. Target: p99 lateness <= 0.5 ms.
 
     python bench/plant.py                    # every section
     python bench/plant.py --sections core --runs 30
@@ -149,9 +153,79 @@ def print_batch(result: dict[str, Any]) -> None:
           f"per launch and sample = {result['real_time_factor_per_launch']:.0f}x real time per launch")
 
 
+def section_node(*, runs: int = 20, seconds: float = 60.0) -> dict[str, Any]:
+    """Period jitter of the real-time plant node over ``seconds`` of wall time."""
+    import random
+    import signal
+    import subprocess
+    import tempfile
+
+    env = os.environ.copy()
+    env.setdefault("ROS_DOMAIN_ID", str(random.randint(30, 200)))
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env.setdefault("ROS_LOG_DIR", tempfile.mkdtemp(prefix="clutch_ros_bench_log_"))
+    env["PYTHONPATH"] = str(ROOT) + os.pathsep + env.get("PYTHONPATH", "")
+    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_LOG_DIR")})
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from sensor_msgs.msg import JointState
+
+    from clutch_ros.nodes.messages import DATA_QOS
+
+    rclpy.init()
+    probe = rclpy.create_node("bench_plant_probe")
+    lateness: list[float] = []
+    arrivals: list[int] = []
+    last: dict[str, str] = {}
+
+    def on_status(msg: DiagnosticArray) -> None:
+        values = {kv.key: kv.value for kv in msg.status[0].values}
+        lateness.append(float(values["deadline_error_us"]))
+        last.update(values)
+
+    probe.create_subscription(DiagnosticArray, "/driveline/status", on_status, DATA_QOS)
+    probe.create_subscription(JointState, "/driveline/joint_states", lambda m: arrivals.append(time.monotonic_ns()),
+                              DATA_QOS)
+    plant = subprocess.Popen([sys.executable, "-m", "clutch_ros", "plant", "--ros-args", "-p", "mode:=realtime",
+                              "-p", "open_loop:=true", "-p", f"duration:={seconds}", "-p", "wait_for_subscribers:=1"],
+                             env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        while plant.poll() is None:
+            rclpy.spin_once(probe, timeout_sec=0.05)
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end:
+            rclpy.spin_once(probe, timeout_sec=0.05)
+    finally:
+        if plant.poll() is None:
+            plant.send_signal(signal.SIGINT)
+            plant.wait(timeout=10)
+        probe.destroy_node()
+        rclpy.try_shutdown()
+    late = np.array(lateness[10:])
+    periods = np.diff(np.array(arrivals[10:])) * 1e-3
+    return {
+        "seconds": seconds, "samples": int(late.size),
+        "lateness_us": {"p50": float(np.percentile(late, 50)), "p99": float(np.percentile(late, 99)),
+                        "max": float(late.max())},
+        "arrival_period_us": {"p50": float(np.percentile(periods, 50)), "p1": float(np.percentile(periods, 1)),
+                              "p99": float(np.percentile(periods, 99)), "max": float(periods.max())},
+        "missed_deadlines": int(last.get("missed_deadlines", -1)),
+        "p99_target_us": 500.0, "meets_target": bool(np.percentile(late, 99) <= 500.0),
+        "load_average_1min": os.getloadavg()[0],
+    }
+
+
+def print_node(result: dict[str, Any]) -> None:
+    late, period = result["lateness_us"], result["arrival_period_us"]
+    print(f"real-time node, {result['seconds']:.0f} s: lateness p50 {late['p50']:.0f} us, p99 {late['p99']:.0f} us, "
+          f"max {late['max']:.0f} us; missed deadlines {result['missed_deadlines']}; arrival period p1/p50/p99 "
+          f"{period['p1']:.0f}/{period['p50']:.0f}/{period['p99']:.0f} us (load {result['load_average_1min']:.1f})")
+
+
 SECTIONS: dict[str, tuple[Callable[..., dict[str, Any]], Callable[[dict[str, Any]], None]]] = {
     "core": (section_core, print_core),
     "batch": (section_batch, print_batch),
+    "node": (section_node, print_node),
 }
 """name -> (run, print); a new section adds one entry here."""
 

@@ -58,3 +58,4 @@ plant:
     disturbance_duration: 0.0
     disturbance_engine_torque: 0.0
     disturbance_clutch_torque: 0.0
+    thread_priority: 50

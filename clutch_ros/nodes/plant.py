@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from collections.abc import Sequence
@@ -179,8 +180,22 @@ def run_lockstep(node: PlantNode, executor: SingleThreadedExecutor) -> None:
     node.publish()
 
 
+def raise_priority(node: PlantNode) -> None:
+    """Run the real-time loop under SCHED_FIFO at ``thread_priority``, if the system allows it."""
+    priority = node.settings.values.thread_priority
+    if priority <= 0:
+        return
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        node.get_logger().info(f"real-time loop runs under SCHED_FIFO, priority {priority}")
+    except (PermissionError, OSError, AttributeError) as exc:
+        node.get_logger().warning(f"could not set SCHED_FIFO priority {priority} ({exc}); "
+                                  "running with the normal scheduler")
+
+
 def run_realtime(node: PlantNode, executor: SingleThreadedExecutor) -> None:
     """A 100 Hz loop against absolute deadlines, holding the latest command between samples."""
+    raise_priority(node)
     dt = node.dt_ns
     deadline = time.monotonic_ns()
     node.guard.received_at_ns = deadline  # the time-out counts from the first sample
