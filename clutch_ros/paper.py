@@ -108,7 +108,8 @@ class Run:
     :func:`continuous_reference` instead of :func:`clutch_ros.sim.simulate`;
     ``options`` are strategy options (``horizon``, ``partition_file``, ...);
     ``engine_step`` (Nm) adds a :class:`~clutch_ros.sim.StepDisturbance` on the
-    engine torque from :data:`DISTURBANCE_START` on.
+    engine torque from :data:`DISTURBANCE_START` on; ``plant_model`` is the
+    plant's ``reduced`` or ``extended`` driveline.
     """
 
     key: str
@@ -119,10 +120,11 @@ class Run:
     continuous: bool = False
     options: tuple[tuple[str, Any], ...] = ()
     engine_step: float = 0.0
+    plant_model: str = "reduced"
 
     @property
     def plant(self) -> DrivelineParams:
-        return DrivelineParams(clutch_mu=self.mu)
+        return DrivelineParams(clutch_mu=self.mu, plant_model=self.plant_model)
 
     @property
     def disturbance(self) -> StepDisturbance | None:
@@ -132,7 +134,7 @@ class Run:
 
     def describe(self) -> str:
         path = "continuous-time reference, RK4 at 10 kHz" if self.continuous else "simulate(), 100 Hz loop"
-        parts = [f"`{self.controller}`", f"mu {self.mu:g}", f"{self.duration:g} s", path]
+        parts = [f"`{self.controller}`", f"{self.plant_model} plant", f"mu {self.mu:g}", f"{self.duration:g} s", path]
         parts += [f"{name} {value}" for name, value in self.options if name != "partition_file"]
         if self.engine_step:
             parts.append(f"engine torque step {self.engine_step:+g} Nm from {DISTURBANCE_START:g} s")
@@ -141,11 +143,11 @@ class Run:
 
 @dataclasses.dataclass
 class RunResult:
-    """What one run produced: the trace and its metrics, or why it could not run."""
+    """What one run produced: the trace and its metrics, or (``trace`` None, ``metrics`` empty) why it could not run."""
 
     run: Run
     trace: RunTrace | None
-    metrics: dict[str, Any] | None
+    metrics: dict[str, Any]
     error: str | None
     wall_s: float
 
@@ -207,6 +209,10 @@ def plan_runs(*, quick: bool) -> dict[str, list[Run]]:
     fig4.append(Run("fig4_mpc_n2", "online MPC N=2", "mpc", NOMINAL_MU, d.mpc, options=(("horizon", 2),)))
     fig4.append(Run(f"fig4_mpc_n{longest}", f"online MPC N={longest}", "mpc", NOMINAL_MU, d.mpc,
                     options=(("horizon", longest),)))
+    # The paper tested its explicit MPC on the extended vehicle model (section 3.3.2).
+    fig4 += [Run(f"fig4_{name}_n2_extended", f"{word} MPC N=2, extended plant", name, NOMINAL_MU, d.mpc,
+                 options=(("horizon", 2),), plant_model="extended")
+             for name, word in (("empc", "explicit"), ("mpc", "online"))]
     runs["fig4"] = fig4
     runs["fig5"] = pwlq_set(NOMINAL_MU, "fig5")
     runs["fig6"] = pwlq_set(0.4, "fig6")
@@ -410,7 +416,7 @@ def execute(run: Run) -> RunResult:
             trace = simulate(controller=run.controller, plant=run.plant, duration=run.duration,
                              disturbance=run.disturbance, options=dict(run.options))
     except Exception as exc:  # reported in the run's row and in the claims that need it, never hidden
-        return RunResult(run, None, None, _failure(exc), time.perf_counter() - started)
+        return RunResult(run, None, {}, _failure(exc), time.perf_counter() - started)
     return RunResult(run, trace, launch_metrics(trace), None, time.perf_counter() - started)
 
 
@@ -517,11 +523,11 @@ class _Results:
         result = self.results.get(key)
         if result is None:
             return f"run {key} not selected (--only)"
-        return f"run {key}: {result.error}"
+        return f"run {key}: {(result.error or '').split(' (', 1)[0]}"
 
     def metric(self, key: str, name: str) -> Any:
         result = self.get(key)
-        return None if result is None else result.metrics[name]  # type: ignore[index]
+        return None if result is None else result.metrics[name]
 
 
 def _window(trace: RunTrace, start: float, stop: float) -> np.ndarray:
@@ -533,52 +539,63 @@ def _first_time(trace: RunTrace, condition: np.ndarray) -> float | None:
     return float(trace.time[index[0]]) if index.size else None
 
 
-def _mpc_stages(result: RunResult) -> str:
-    """Numbers of the three stages of paper Fig. 4 for one MPC run."""
+def _mpc_config(run: Run) -> Any:
+    """The :class:`~clutch_ros.mpc.problem.EmpcConfig` the MPC of ``run`` was built with."""
     from .mpc.problem import EmpcConfig
 
-    config = EmpcConfig()
-    trace, metrics = result.trace, result.metrics
-    assert trace is not None and metrics is not None
-    lock = metrics["lockup_time_s"]
-    end = lock if lock is not None else float(trace.time[-1])
-    slip_phase = trace.time < end - 1e-9
-    bound = config.engine_speed_min
-    reached = _first_time(trace, slip_phase & (trace.engine_speed <= bound * 1.02))
-    low = float(np.min(trace.engine_speed[slip_phase])) / RPM if slip_phase.any() else None
-    step_limit = config.step_max[0]
-    moves = np.diff(trace.clutch_demand)
-    at_rate = moves[slip_phase[1:]] >= 0.99 * step_limit
-    rate_share = float(np.mean(at_rate)) if at_rate.size else None
-    text = (f"w_e,min bound {bound / RPM:.0f} rpm; lowest engine speed before lock-up {_f(low)} rpm, "
-            f"within 2 % of the bound from {_t(reached)}; clutch demand rising at its rate limit "
-            f"({step_limit:g} Nm per sample) in {_f(None if rate_share is None else 100 * rate_share, 3)} % "
-            f"of the slip-phase samples")
-    if lock is None:
-        return text + "; no lock-up, so no stick stage"
-    before = float(np.mean(trace.engine_torque[_window(trace, lock - 0.2, lock)]))
-    after = float(np.mean(trace.engine_torque[_window(trace, lock, lock + 0.2)]))
-    return text + f"; engine torque {before:.1f} Nm in the 0.2 s before lock-up, {after:.1f} Nm in the 0.2 s after"
+    names = {f.name for f in dataclasses.fields(EmpcConfig)}
+    return EmpcConfig().replace(**{k: v for k, v in run.options if k in names})
 
 
-def _stages_verdict(result: RunResult) -> str:
-    from .mpc.problem import EmpcConfig
+def _mpc_stages(result: RunResult) -> dict[str, Any]:
+    """The three stages of paper Fig. 4 measured on one MPC run.
 
-    config = EmpcConfig()
-    trace, lock = result.trace, result.metrics["lockup_time_s"]  # type: ignore[index]
+    ``bound_rpm`` w_e,min; ``lowest_rpm`` the lowest engine speed before
+    lock-up and ``reached_s`` when it first came within 2 % of the bound;
+    ``rate_share`` the share of slip-phase samples in which the clutch demand
+    rose by its full rate limit (``step_Nm`` per sample); ``torque_before`` and
+    ``torque_after`` the mean engine torque (Nm) in the 0.2 s before and after
+    lock-up (None without lock-up).
+    """
+    config = _mpc_config(result.run)
+    trace, lock = result.trace, result.metrics["lockup_time_s"]
     assert trace is not None
     end = lock if lock is not None else float(trace.time[-1])
     slip_phase = trace.time < end - 1e-9
-    if not slip_phase.any():
-        return CONTRADICTED
-    engine_bound = float(np.min(trace.engine_speed[slip_phase])) <= config.engine_speed_min * 1.02
+    bound = config.engine_speed_min
+    step = float(config.step_max[0])
     moves = np.diff(trace.clutch_demand)[slip_phase[1:]]
-    rate_bound = bool(np.mean(moves >= 0.99 * config.step_max[0]) >= 0.5)
-    loaded = False
+    stages: dict[str, Any] = {
+        "bound_rpm": bound / RPM,
+        "lowest_rpm": float(np.min(trace.engine_speed[slip_phase])) / RPM if slip_phase.any() else None,
+        "reached_s": _first_time(trace, slip_phase & (trace.engine_speed <= 1.02 * bound)),
+        "step_Nm": step,
+        "rate_share": float(np.mean(moves >= 0.99 * step)) if moves.size else None,
+        "torque_before": None,
+        "torque_after": None,
+    }
     if lock is not None:
-        loaded = (np.mean(trace.engine_torque[_window(trace, lock, lock + 0.2)])
-                  > np.mean(trace.engine_torque[_window(trace, lock - 0.2, lock)]))
-    met = sum((engine_bound, rate_bound, bool(loaded)))
+        stages["torque_before"] = float(np.mean(trace.engine_torque[_window(trace, lock - 0.2, lock)]))
+        stages["torque_after"] = float(np.mean(trace.engine_torque[_window(trace, lock, lock + 0.2)]))
+    return stages
+
+
+def _stages_text(result: RunResult) -> str:
+    s = _mpc_stages(result)
+    reached = "never within 2 % of it" if s["reached_s"] is None else f"within 2 % of it from {_t(s['reached_s'])}"
+    text = (f"w_e,min {s['bound_rpm']:.0f} rpm, lowest engine speed before lock-up {_f(s['lowest_rpm'])} rpm, "
+            f"{reached}; clutch demand rising at its rate limit ({s['step_Nm']:g} Nm per sample) in "
+            f"{_pct(s['rate_share'])} of the slip-phase samples")
+    if s["torque_before"] is None:
+        return text + "; no lock-up, so no stick stage"
+    return text + (f"; engine torque {s['torque_before']:.1f} Nm in the 0.2 s before lock-up, "
+                   f"{s['torque_after']:.1f} Nm in the 0.2 s after")
+
+
+def _stages_verdict(result: RunResult) -> str:
+    s = _mpc_stages(result)
+    met = sum((s["reached_s"] is not None, s["rate_share"] is not None and s["rate_share"] >= 0.5,
+               s["torque_before"] is not None and s["torque_after"] > s["torque_before"]))
     return SUPPORTED if met == 3 else PARTLY if met else CONTRADICTED
 
 
@@ -602,7 +619,7 @@ def _delay(trace: RunTrace, share: float = 0.5) -> float | None:
 
 def _post_lock_decay(result: RunResult) -> tuple[float | None, float | None]:
     """Peak-to-peak of T_s - r in the first 0.3 s after lock-up, and in the last 0.3 s of the run (Nm)."""
-    trace, lock = result.trace, result.metrics["lockup_time_s"]  # type: ignore[index]
+    trace, lock = result.trace, result.metrics["lockup_time_s"]
     assert trace is not None
     if lock is None:
         return None, None
@@ -638,22 +655,28 @@ ClaimFunction = Callable[[_Results, dict[str, Any]], tuple[str, str]]
 
 def _claim_fig4_lockup(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
     online = res.get("fig4_mpc_n2")
-    side = "" if online is None else f" Online MPC of the same problem (N=2): lock-up {_t(online.metrics['lockup_time_s'])}."  # type: ignore[index]
+    side = ""
+    if online is not None:
+        side = f" Online MPC of the same problem (N=2): lock-up {_t(online.metrics['lockup_time_s'])}."
+    for key in ("fig4_empc_n2_extended", "fig4_mpc_n2_extended"):
+        extended = res.get(key)
+        side += f" {key}: lock-up {_t(extended.metrics['lockup_time_s'])}." if extended is not None else ""
     explicit = res.get("fig4_empc_n2")
     if explicit is None:
         return NOT_AVAILABLE, res.why_missing("fig4_empc_n2") + "." + side
-    lock = explicit.metrics["lockup_time_s"]  # type: ignore[index]
+    lock = explicit.metrics["lockup_time_s"]
     verdict = SUPPORTED if lock is not None and abs(lock - 0.8) <= 0.2 else CONTRADICTED
-    return verdict, f"explicit MPC N=2: lock-up {_t(lock)} within a {explicit.run.duration:g} s run.{side}"
+    return verdict, (f"explicit MPC N=2, reduced plant: lock-up {_t(lock)} within a {explicit.run.duration:g} s "
+                     f"run.{side}")
 
 
 def _claim_fig4_stages(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
     online = res.get("fig4_mpc_n2")
-    side = "" if online is None else f" Online MPC N=2: {_mpc_stages(online)}."
+    side = "" if online is None else f" Online MPC N=2: {_stages_text(online)}."
     explicit = res.get("fig4_empc_n2")
     if explicit is None:
         return NOT_AVAILABLE, res.why_missing("fig4_empc_n2") + "." + side
-    return _stages_verdict(explicit), f"explicit MPC N=2: {_mpc_stages(explicit)}.{side}"
+    return _stages_verdict(explicit), f"explicit MPC N=2: {_stages_text(explicit)}.{side}"
 
 
 def _claim_fig4_regions(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
@@ -673,9 +696,10 @@ def _claim_fig4_regions(res: _Results, extra: dict[str, Any]) -> tuple[str, str]
 
 
 def _claim_fig4_horizon(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
-    pairs = [(a, b) for a, b in (("fig4_empc_n2", k) for k in res.results if k.startswith("fig4_empc_n")
-                                 and k != "fig4_empc_n2")]
-    pairs += [("fig4_mpc_n2", k) for k in res.results if k.startswith("fig4_mpc_n") and k != "fig4_mpc_n2"]
+    pairs = [("fig4_empc_n2", k) for k in res.results
+             if k.startswith("fig4_empc_n") and k != "fig4_empc_n2" and not k.endswith("_extended")]
+    pairs += [("fig4_mpc_n2", k) for k in res.results
+              if k.startswith("fig4_mpc_n") and k != "fig4_mpc_n2" and not k.endswith("_extended")]
     lines, verdicts = [], []
     for short, long in pairs:
         a, b = res.get(short), res.get(long)
@@ -690,9 +714,9 @@ def _claim_fig4_horizon(res: _Results, extra: dict[str, Any]) -> tuple[str, str]
         scale = float(np.max(np.abs(ta.reference[:n])))
         same = d_speed <= 50.0 and d_shaft <= 0.05 * scale
         verdicts.append(same)
-        lines.append(f"{short} vs {long}: lock-up {_t(a.metrics['lockup_time_s'])} vs "  # type: ignore[index]
-                     f"{_t(b.metrics['lockup_time_s'])}, max engine speed difference {_f(d_speed)} rpm, "  # type: ignore[index]
-                     f"RMS T_s difference {_f(d_shaft)} Nm ({_f(100 * d_shaft / scale if scale else None, 3)} % of max r)")
+        lines.append(f"{short} vs {long}: lock-up {_t(a.metrics['lockup_time_s'])} vs "
+                     f"{_t(b.metrics['lockup_time_s'])}, max engine speed difference {_f(d_speed)} rpm, "
+                     f"RMS T_s difference {_f(d_shaft)} Nm ({_pct(d_shaft / scale if scale else None)} of max r)")
     if not verdicts:
         return NOT_AVAILABLE, "; ".join(lines) or "no pair of horizons ran"
     verdict = SUPPORTED if all(verdicts) else CONTRADICTED if not any(verdicts) else PARTLY
@@ -715,8 +739,8 @@ def _claim_fig6_earlier(res: _Results, extra: dict[str, Any]) -> tuple[str, str]
         if a is None or b is None:
             lines.append(res.why_missing(ours if a is None else other))
             continue
-        la, lb = a.metrics["lockup_time_s"], b.metrics["lockup_time_s"]  # type: ignore[index]
-        ja, jb = a.metrics["max_abs_jerk_mps3"], b.metrics["max_abs_jerk_mps3"]  # type: ignore[index]
+        la, lb = a.metrics["lockup_time_s"], b.metrics["lockup_time_s"]
+        ja, jb = a.metrics["max_abs_jerk_mps3"], b.metrics["max_abs_jerk_mps3"]
         earlier = la is not None and lb is not None and lb < la
         verdicts.append(earlier and jb > ja)
         lines.append(f"{a.run.controller}{' continuous' if a.run.continuous else ''}: lock-up {_t(la)} at mu 0.2, "
@@ -740,10 +764,10 @@ def _claim_fig6_attenuated(res: _Results, extra: dict[str, Any]) -> tuple[str, s
             verdicts.append(False)
             lines.append(f"{key}: no lock-up within {result.run.duration:g} s")
             continue
-        rel = m["ts_tracking_rms_rel"]  # type: ignore[index]
+        rel = m["ts_tracking_rms_rel"]
         verdicts.append(late is not None and late <= 0.2 * max(early, 1e-9) and rel is not None and rel <= 0.05)
         lines.append(f"{key}: peak-to-peak T_s - r {_f(early)} Nm in the 0.3 s after lock-up, {_f(late)} Nm in the "
-                     f"last 0.3 s; post-lock peak-to-peak {_f(m['post_lock_ts_p2p_Nm'])} Nm; "  # type: ignore[index]
+                     f"last 0.3 s; post-lock peak-to-peak {_f(m['post_lock_ts_p2p_Nm'])} Nm; "
                      f"RMS after lock-up + 0.2 s {_pct(rel)} of r")
     if not verdicts:
         return NOT_RUN, "; ".join(lines)
@@ -755,14 +779,14 @@ def _claim_fig8_faster(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
     pi = res.get("fig8_pi")
     if pi is None:
         return NOT_RUN, res.why_missing("fig8_pi")
-    lock = pi.metrics["lockup_time_s"]  # type: ignore[index]
+    lock = pi.metrics["lockup_time_s"]
     lines, verdicts = [f"PI lock-up {_t(lock)}"], []
     for key in ("fig5_pwlq", "fig5_pwlq_paper_ct"):
         other = res.get(key)
         if other is None:
             lines.append(res.why_missing(key))
             continue
-        other_lock = other.metrics["lockup_time_s"]  # type: ignore[index]
+        other_lock = other.metrics["lockup_time_s"]
         faster = lock is not None and (other_lock is None or lock < other_lock)
         verdicts.append(faster)
         lines.append(f"{key} lock-up {_t(other_lock)} (run of {other.run.duration:g} s)")
@@ -776,17 +800,17 @@ def _claim_fig8_engine(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
         return NOT_RUN, res.why_missing("fig8_pi")
     start = DrivelineParams().initial_engine_speed / RPM
     lines, verdicts = [], []
-    dip_pi = start - pi.metrics["min_engine_rpm"]  # type: ignore[index]
-    lines.append(f"engine from {start:.0f} rpm: PI lowest {_f(pi.metrics['min_engine_rpm'])} rpm "  # type: ignore[index]
+    dip_pi = start - pi.metrics["min_engine_rpm"]
+    lines.append(f"engine from {start:.0f} rpm: PI lowest {_f(pi.metrics['min_engine_rpm'])} rpm "
                  f"(dip {_f(dip_pi)} rpm)")
     for key in ("fig5_pwlq", "fig5_pwlq_paper_ct"):
         other = res.get(key)
         if other is None:
             lines.append(res.why_missing(key))
             continue
-        dip = start - other.metrics["min_engine_rpm"]  # type: ignore[index]
+        dip = start - other.metrics["min_engine_rpm"]
         verdicts.append(dip_pi < dip)
-        lines.append(f"{key} lowest {_f(other.metrics['min_engine_rpm'])} rpm (dip {_f(dip)} rpm)")  # type: ignore[index]
+        lines.append(f"{key} lowest {_f(other.metrics['min_engine_rpm'])} rpm (dip {_f(dip)} rpm)")
     verdict = SUPPORTED if verdicts and all(verdicts) else CONTRADICTED if not any(verdicts) else PARTLY
     return verdict, "; ".join(lines)
 
@@ -806,7 +830,7 @@ def _claim_fig8_drop(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
              f"{_f(100 * drop / peak, 3)} % of the peak)"]
     ours = res.get("fig5_pwlq")
     if ours is not None and ours.trace is not None:
-        lock = ours.metrics["lockup_time_s"]  # type: ignore[index]
+        lock = ours.metrics["lockup_time_s"]
         if lock is not None:
             t = ours.trace
             peak_o = float(np.max(t.shaft_torque[t.time < lock]))
@@ -836,12 +860,12 @@ def _claim_low_mu(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
     if plain is None or integral is None:
         return NOT_RUN, res.why_missing("low_mu_pwlq" if plain is None else "low_mu_pwlq_integral")
     mp, mi = plain.metrics, integral.metrics
-    slipping = mp["lockup_time_s"] is None  # type: ignore[index]
-    locks = mi["lockup_time_s"] is not None  # type: ignore[index]
+    slipping = mp["lockup_time_s"] is None
+    locks = mi["lockup_time_s"] is not None
     verdict = SUPPORTED if slipping and locks else PARTLY if slipping or locks else CONTRADICTED
-    return verdict, (f"mu {LOW_MU:g}, {plain.run.duration:g} s: pwlq lock-up {_t(mp['lockup_time_s'])}, "  # type: ignore[index]
-                     f"final slip {_f(mp['final_slip_rpm'])} rpm, {_f(mp['dissipated_energy_kJ'])} kJ dissipated; "  # type: ignore[index]
-                     f"pwlq_integral lock-up {_t(mi['lockup_time_s'])}, {_f(mi['dissipated_energy_kJ'])} kJ")  # type: ignore[index]
+    return verdict, (f"mu {LOW_MU:g}, {plain.run.duration:g} s: pwlq lock-up {_t(mp['lockup_time_s'])}, "
+                     f"final slip {_f(mp['final_slip_rpm'])} rpm, {_f(mp['dissipated_energy_kJ'])} kJ dissipated; "
+                     f"pwlq_integral lock-up {_t(mi['lockup_time_s'])}, {_f(mi['dissipated_energy_kJ'])} kJ")
 
 
 def _claim_compute(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
@@ -849,19 +873,19 @@ def _claim_compute(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
     if ours is None:
         return NOT_RUN, res.why_missing("fig5_pwlq")
     m = ours.metrics
-    lines = [f"pwlq per step: median {_f(m['compute_time_median_us'])} us, p99 {_f(m['compute_time_p99_us'])} us"]  # type: ignore[index]
+    lines = [f"pwlq per step: median {_f(m['compute_time_median_us'])} us, p99 {_f(m['compute_time_p99_us'])} us"]
     online = res.get("fig4_mpc_n2")
     if online is not None:
         mo = online.metrics
-        lines.append(f"online MPC N=2: median {_f(mo['compute_time_median_us'])} us, "  # type: ignore[index]
-                     f"p99 {_f(mo['compute_time_p99_us'])} us")  # type: ignore[index]
+        lines.append(f"online MPC N=2: median {_f(mo['compute_time_median_us'])} us, "
+                     f"p99 {_f(mo['compute_time_p99_us'])} us")
     explicit = res.get("fig4_empc_n2")
     if explicit is None:
         return NOT_AVAILABLE, res.why_missing("fig4_empc_n2") + "; " + "; ".join(lines)
     me = explicit.metrics
-    ratio = me["compute_time_median_us"] / m["compute_time_median_us"]  # type: ignore[index]
-    lines.insert(1, f"explicit MPC N=2: median {_f(me['compute_time_median_us'])} us, "  # type: ignore[index]
-                    f"p99 {_f(me['compute_time_p99_us'])} us (median ratio {_f(ratio, 3)})")  # type: ignore[index]
+    ratio = me["compute_time_median_us"] / m["compute_time_median_us"]
+    lines.insert(1, f"explicit MPC N=2: median {_f(me['compute_time_median_us'])} us, "
+                    f"p99 {_f(me['compute_time_p99_us'])} us (median ratio {_f(ratio, 3)})")
     verdict = SUPPORTED if ratio >= 10.0 else PARTLY if ratio > 1.0 else CONTRADICTED
     return verdict, "; ".join(lines) + " (wall-clock time of the Python step on this machine)"
 
@@ -869,8 +893,8 @@ def _claim_compute(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
 def _flag_counts(result: RunResult) -> str:
     m = result.metrics
     steps = len(result.trace)  # type: ignore[arg-type]
-    return (f"{m['infeasible_steps']} infeasible and {m['fallback_steps']} fallback steps of {steps}, "  # type: ignore[index]
-            f"lock-up {_t(m['lockup_time_s'])}")  # type: ignore[index]
+    return (f"{m['infeasible_steps']} infeasible and {m['fallback_steps']} fallback steps of {steps}, "
+            f"lock-up {_t(m['lockup_time_s'])}")
 
 
 def _claim_disturbance(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
@@ -884,7 +908,7 @@ def _claim_disturbance(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
         lines.append(f"{key}: {_flag_counts(result)}")
         if key != "dist_empc":
             m = result.metrics
-            shares.append((m["infeasible_steps"] + m["fallback_steps"]) / len(result.trace))  # type: ignore[index,arg-type]
+            shares.append((m["infeasible_steps"] + m["fallback_steps"]) / len(result.trace))
     for key in (f"dist_mpc_plus{step}", f"dist_mpc_minus{step}", f"dist_pwlq_plus{step}", f"dist_pwlq_minus{step}"):
         result = res.get(key)
         lines.append(f"{key}: {_flag_counts(result)}" if result is not None else res.why_missing(key))
@@ -912,13 +936,14 @@ def _claim_unstable(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
     if sampled is not None:
         share = _demand_at_limits(sampled.trace, DrivelineParams())  # type: ignore[arg-type]
         lines.append(f"paper gains in the 100 Hz loop: clutch demand at 0 or T_c,max in {_f(100 * share, 3)} % of the "
-                     f"samples after 0.1 s, max |jerk| {_f(sampled.metrics['max_abs_jerk_mps3'])} m/s^3")  # type: ignore[index]
+                     f"samples after 0.1 s, max |jerk| {_f(sampled.metrics['max_abs_jerk_mps3'])} m/s^3")
     unstable = radii["paper_slip_radius"].get(100, 0.0) > 1.0
     return (SUPPORTED if unstable else CONTRADICTED), "; ".join(lines)
 
 
 def _claim_paper_continuous(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
-    lines, verdicts = [], []
+    lines, verdicts, partial = [], [], []
+    map_top = max(DrivelineParams().engine_curve_speed)
     for key in ("fig5_pwlq_paper_ct", "fig6_pwlq_paper_ct"):
         result = res.get(key)
         if result is None:
@@ -926,20 +951,24 @@ def _claim_paper_continuous(res: _Results, extra: dict[str, Any]) -> tuple[str, 
             continue
         trace, m = result.trace, result.metrics
         assert trace is not None
-        lock = m["lockup_time_s"]  # type: ignore[index]
+        lock = m["lockup_time_s"]
         end = float(trace.time[-1]) if lock is None else lock
         slipping = _window(trace, 0.8, end)
         worst = float(np.max(np.abs(trace.shaft_torque[slipping] - trace.reference[slipping]))) \
             if slipping.any() else None
         jumps = float(np.max(np.abs(np.diff(trace.clutch_demand))))
-        verdicts.append(lock is not None and worst is not None and worst <= 0.05 * float(trace.reference[-1]))
+        tracks = lock is not None and worst is not None and worst <= 0.05 * float(trace.reference[-1])
+        in_map = m["lockup_engine_rpm"] is not None and m["lockup_engine_rpm"] * RPM <= map_top
+        verdicts.append(tracks and in_map)
+        partial.append(tracks)
         lines.append(f"{key}: max |T_s - r| from 0.8 s to lock-up {_f(worst)} Nm (final r "
                      f"{_f(float(trace.reference[-1]))} Nm), largest clutch demand change per 10 ms {_f(jumps)} Nm, "
-                     f"lock-up {_t(lock)} of {result.run.duration:g} s at {_f(m['lockup_engine_rpm'])} rpm, "  # type: ignore[index]
-                     f"min engine {_f(m['min_engine_rpm'])} rpm")  # type: ignore[index]
+                     f"lock-up {_t(lock)} of {result.run.duration:g} s at {_f(m['lockup_engine_rpm'])} rpm, "
+                     f"min engine {_f(m['min_engine_rpm'])} rpm")
     if not verdicts:
         return NOT_RUN, "; ".join(lines)
-    verdict = SUPPORTED if all(verdicts) else CONTRADICTED if not any(verdicts) else PARTLY
+    lines.append(f"top of the engine torque map {map_top / RPM:.0f} rpm")
+    verdict = SUPPORTED if all(verdicts) else PARTLY if any(partial) else CONTRADICTED
     return verdict, "; ".join(lines)
 
 
@@ -987,7 +1016,8 @@ CLAIMS: tuple[tuple[str, str, str, ClaimFunction], ...] = (
      "supported if the ZOH spectral radius of the published slip loop at 100 Hz exceeds 1", _claim_unstable),
     ("paper-continuous", "The published gains work in continuous time (the paper's own setting).",
      "supported if, in the continuous-time reference, |T_s - r| stays within 5 % of the final reference from 0.8 s "
-     "to lock-up and the clutch locks within the run",
+     "to lock-up and the clutch locks within the run with the engine inside its torque map; partly if it tracks "
+     "and locks beyond the map",
      _claim_paper_continuous),
 )
 """Claim id, the claim, the verdict rule, and the function that measures it."""
@@ -1127,7 +1157,7 @@ def metrics_table(keys: Sequence[str], results: Mapping[str, RunResult]) -> str:
     shown = [k for k in keys if k in results and results[k].ok]
     lines = ["| metric | " + " | ".join(shown) + " |", "|---|" + "---:|" * len(shown)]
     for name in (*METRIC_KEYS, *EXTRA_KEYS):
-        cells = [_cell(results[k].metrics[name]) for k in shown]  # type: ignore[index]
+        cells = [_cell(results[k].metrics[name]) for k in shown]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -1189,7 +1219,8 @@ def write_report(out: Path, *, plan: Mapping[str, list[Run]], results: Mapping[s
         for rate, value in stability["paper_stick_radius"].items():
             lines.append(f"| published stick L_2, ZOH | {rate} Hz | {_cell(value)} |")
         lines.append(f"| synthesized slip | {stability['ours_rate_hz']} Hz | {_cell(stability['ours_slip_radius'])} |")
-        lines.append(f"| synthesized stick | {stability['ours_rate_hz']} Hz | {_cell(stability['ours_stick_radius'])} |")
+        lines.append(f"| synthesized stick | {stability['ours_rate_hz']} Hz "
+                     f"| {_cell(stability['ours_stick_radius'])} |")
         poles = ", ".join(f"{z.real:.4g}{z.imag:+.4g}j" for z in stability["paper_slip_poles"])
         lines += ["", f"Continuous-time poles of the published slip loop (rad/s): {poles}", ""]
     path = out / "REPORT.md"
