@@ -49,7 +49,8 @@ class CriticalRegion:
     """One critical region ``A th <= b`` (normalised parameter) with its affine optimiser and value.
 
     ``Z th + z0`` is the optimiser; ``1/2 th' Cq th + c th + c0`` the sequence cost;
-    ``center`` and ``radius`` the Chebyshev ball; ``lower``/``upper`` the bounding box.
+    ``center`` and ``radius`` the Chebyshev ball; ``lower``/``upper`` the bounding box;
+    ``points`` the centre and the relative Chebyshev centres of the facets (points of the closed region).
     """
 
     sequence: int
@@ -65,6 +66,7 @@ class CriticalRegion:
     radius: float
     lower: NDArray[np.float64]
     upper: NDArray[np.float64]
+    points: NDArray[np.float64]
 
 
 def _lp(cost: NDArray[np.float64], A: NDArray[np.float64], upper: NDArray[np.float64],
@@ -208,7 +210,7 @@ class _SequenceExplorer:
         if radius < _RADIUS_MIN:
             return None, []
         # Facets: one relative Chebyshev LP per row; rows without a facet are redundant.
-        keep, steps = [], []
+        keep, steps, facet_points = [], [], [center]
         slack = b - A @ center
         for j in range(A.shape[0]):
             if slack[j] > 2.0 * 1.0 + 1e-9 and j >= n_cross:
@@ -217,6 +219,7 @@ class _SequenceExplorer:
             if fr <= _FACET_MIN:
                 continue
             keep.append(j)
+            facet_points.append(fc)
             if j < n_cross:
                 steps.append(fc + _STEP * A[j])
         A, b = A[keep], b[keep]
@@ -231,7 +234,8 @@ class _SequenceExplorer:
         lower, upper = _bounding_box(A, b)
         del nz
         return CriticalRegion(sequence=self.index, active=active, A=A, b=b, Z=Z, z0=z0, Cq=Cth, c=cth, c0=c0,
-                              center=center, radius=radius, lower=lower, upper=upper), steps
+                              center=center, radius=radius, lower=lower, upper=upper,
+                              points=np.array(facet_points)), steps
 
     def explore(self, seeds: list[NDArray[np.float64]], tick: Callable[[int], None] | None = None) -> int:
         """Explore from ``seeds``; return the number of new regions."""

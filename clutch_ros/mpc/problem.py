@@ -88,7 +88,7 @@ class EmpcConfig(ParamsBase):
     slack_weight: float = spec(1.0e4, "weight rho of the state-constraint slack", lo=1.0, hi=1e9)
     regularization: float = spec(1.0e-3, "exact-regularisation weight on the scaled input moves", lo=1e-12, hi=1e-1)
     stick_band: float = spec(0.5, "stick band eta of the mode switch (eq 19)", unit="rad/s", lo=0.0, hi=20.0)
-    engine_speed_min: float = spec(1200 * RPM, "minimum engine speed w_e,min (soft)", unit="rad/s", lo=0.0, hi=800.0)
+    engine_speed_min: float = spec(1100 * RPM, "minimum engine speed w_e,min (soft)", unit="rad/s", lo=0.0, hi=800.0)
     input_min: tuple[float, ...] = spec((0.0, 0.0), "u_min = [T_c, T_e]", unit="Nm", lo=-1000.0, hi=5000.0)
     input_max: tuple[float, ...] = spec((195.0, 120.0), "u_max = [T_c, T_e]", unit="Nm", lo=-1000.0, hi=5000.0)
     input_rate_min: tuple[float, ...] = spec((-780.0, -1000.0), "lower rate limit of [T_c, T_e]", unit="Nm/s", lo=-1e6, hi=0.0)
@@ -406,15 +406,23 @@ class MpcProblem:
         return all(not (a == STICK and b == SLIP) for a, b in zip(modes, modes[1:]))
 
     # -- identity ------------------------------------------------------------------------------
-    def digest(self, code_version: str) -> str:
-        """SHA-256 of the design model matrices, the configuration and ``code_version``."""
+    def model_digest(self) -> str:
+        """SHA-256 of the discrete design-model matrices (rounded to 12 digits)."""
         h = hashlib.sha256()
-        h.update(code_version.encode())
-        h.update(json.dumps(self.config.to_dict(), sort_keys=True).encode())
         for mode in self.model.modes:
             h.update(np.ascontiguousarray(np.round(mode.A, 12)).tobytes())
             h.update(np.ascontiguousarray(np.round(mode.B, 12)).tobytes())
         return h.hexdigest()
+
+    def identity(self, solver_version: str) -> dict[str, object]:
+        """Fields that identify an explicit solution of this problem, and their joint ``digest``."""
+        fields: dict[str, object] = {
+            "solver_version": solver_version,
+            "model_sha256": self.model_digest(),
+            "config": self.config.to_dict(),
+        }
+        fields["digest"] = hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()
+        return fields
 
 
 def load_config(path: str | Path) -> EmpcConfig:

@@ -1,0 +1,251 @@
+"""Launch MPC controllers: the explicit solution (``empc``) and the same problem solved online (``mpc``).
+
+Both solve the problem of :mod:`clutch_ros.mpc.problem` (paper eq 17 over the
+PWA model of eqs 18-22) at the parameter
+
+.. math::
+
+    \\theta = [w_e,\\; w_e - w_c,\\; w_c/i - w_v,\\; T_s,\\; T_c(-1),\\; T_e(-1),\\; r]
+
+built from the measured speeds and shaft torque, the previous command the
+controller issued itself, and the drive-shaft torque reference. The clutch input
+``T_c`` of the design model is the clutch torque capacity demand.
+
+* :class:`ExplicitMpcController` looks ``theta`` up in the partition built by
+  ``clutch_ros build-empc`` (through the LP value function for the
+  infinity norm, :class:`~clutch_ros.mpc.locate.ValueLocator`; a search tree for
+  the quadratic cost) and applies the first move of the cheapest region that
+  contains it.
+* :class:`OnlineMpcController` solves one convex program per admissible mode
+  sequence at every step (DAQP, or HiGHS for the plain LP) and applies the
+  first move of the cheapest.
+
+Infeasibility never reaches the actuator: the state constraints are soft, so
+every parameter in the box has a solution; outside the box (or, for the
+explicit controller, in a gap of the partition) the explicit fallback law of
+:func:`fallback_move` acts and the step is flagged ``fallback``.
+"""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..mpc.locate import PointLocator, ValueLocator
+from ..mpc.online import OnlineSolver
+from ..mpc.partition import SOLVER_VERSION, Partition, load_partition
+from ..mpc.problem import EmpcConfig, MpcProblem
+from ..params import DrivelineParams, ParameterError
+from ..signals import Command, ControlOutput, Measurement, ReferenceSample
+
+__all__ = ["ExplicitMpcController", "OnlineMpcController", "fallback_move", "packaged_partition_path",
+           "design_config", "launch"]
+
+PACKAGED_PARTITION = "empc_n2.npz"
+
+
+def packaged_partition_path() -> Path:
+    """Path of the partition shipped with the package (N = 2, the default configuration)."""
+    return Path(str(resources.files("clutch_ros") / "data" / PACKAGED_PARTITION))
+
+
+def design_config(config_file: str = "", **overrides: Any) -> EmpcConfig:
+    """The MPC design: defaults (equal to ``config/empc.yaml``), a config file, then ``overrides``."""
+    base = EmpcConfig.from_yaml(config_file) if config_file else EmpcConfig()
+    return base.replace(**overrides) if overrides else base
+
+
+def fallback_move(config: EmpcConfig, theta: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The explicit fallback law, for parameters outside the box or the partition.
+
+    While the engine is above ``w_e,min`` and the clutch slips, the clutch
+    capacity rises at its rate limit and the engine torque follows it (the
+    engine holds its speed); below ``w_e,min`` the clutch opens at its rate
+    limit and the engine torque rises at its limit. Once stuck, the clutch
+    demand is held. Every move respects the input and input-move bounds.
+
+    Returns ``[T_c, T_e]`` (Nm).
+    """
+    w_e, slip = float(theta[0]), float(theta[1])
+    prev = np.asarray(theta[4:6], dtype=float)
+    umin, umax = np.asarray(config.input_min), np.asarray(config.input_max)
+    if w_e < config.engine_speed_min:
+        target = np.array([umin[0], umax[1]])
+    elif slip > config.stick_band:
+        target = np.array([umax[0], prev[0]])
+    else:
+        target = np.array([prev[0], prev[1]])
+    move = np.clip(target - prev, config.step_min, config.step_max)
+    return np.clip(prev + move, umin, umax)
+
+
+class _LaunchMpc:
+    """What the explicit and the online controller share: parameter vector, previous input, fallback."""
+
+    name = ""
+
+    def __init__(self, plant: DrivelineParams, config: EmpcConfig, engine_lag_compensation: bool) -> None:
+        self.plant = plant
+        self.config = config
+        self.engine_lag_compensation = bool(engine_lag_compensation)
+        self._lag = float(np.exp(-plant.sample_time / plant.engine_tau))
+        self.problem = MpcProblem(plant, config)
+        self._lo = np.asarray(config.parameter_min)
+        self._hi = np.asarray(config.parameter_max)
+        self._umin, self._umax = np.asarray(config.input_min), np.asarray(config.input_max)
+        self._modes = [p.modes[0] for p in self.problem.sequences]
+        self.reset()
+
+    def reset(self) -> None:
+        self.u_prev: NDArray[np.float64] | None = None
+        self._y: Measurement | None = None
+        self.fallback_steps = 0
+        self.infeasible_steps = 0
+
+    def initialize(self, y: Measurement, ref: ReferenceSample, previous: Command | None) -> None:
+        if previous is not None:
+            self.u_prev = np.clip([previous.clutch_torque, previous.engine_torque], self._umin, self._umax)
+        else:
+            self.u_prev = None
+
+    def parameter(self, y: Measurement, ref: ReferenceSample) -> NDArray[np.float64]:
+        """``theta`` of the sample ``y`` and the reference ``ref``."""
+        self._y = y
+        if self.u_prev is None:
+            self.u_prev = np.clip([y.clutch_torque, y.engine_torque], self._umin, self._umax)
+        i = self.plant.gear_ratio
+        u = self.u_prev
+        return np.array([y.engine_speed, y.engine_speed - y.clutch_speed, y.clutch_speed / i - y.wheel_speed,
+                         y.shaft_torque, u[0], u[1], ref.r])
+
+    def in_box(self, theta: NDArray[np.float64]) -> bool:
+        return bool(np.all(theta >= self._lo) and np.all(theta <= self._hi))
+
+    def _finish(self, u: NDArray[np.float64] | None, theta: NDArray[np.float64], *, sequence: int, region: int,
+                infeasible: bool = False) -> ControlOutput:
+        fallback = u is None
+        if u is None:
+            u = fallback_move(self.config, theta)
+            self.fallback_steps += 1
+            mode = 0 if theta[1] > self.config.stick_band else 1
+        else:
+            mode = int(self._modes[sequence]) if sequence >= 0 else 0
+        self.infeasible_steps += int(infeasible)
+        # Solver round-off (|excess| ~ 1e-12 Nm) must not push the next parameter out of the box.
+        u = np.clip(np.asarray(u, dtype=float), self._umin, self._umax)
+        self.u_prev = u
+        engine = float(u[1])
+        if self.engine_lag_compensation and self._y is not None:
+            # Request that brings the lagging engine torque to u[1] by the next sample.
+            engine = (engine - self._lag * self._y.engine_torque) / (1.0 - self._lag)
+        return ControlOutput(command=Command(clutch_torque=max(0.0, float(u[0])), engine_torque=engine),
+                             mode=mode, region=region, infeasible=infeasible, fallback=fallback)
+
+
+class ExplicitMpcController(_LaunchMpc):
+    """Explicit launch MPC: point location in a precomputed partition.
+
+    Parameters
+    ----------
+    plant : DrivelineParams
+        Nominal design parameters; they must be those the partition was built for.
+    partition_file : str
+        Partition from ``clutch_ros build-empc``; empty for the packaged one.
+    config_file : str
+        MPC design file (``config/empc.yaml`` layout); empty for the defaults.
+    **overrides
+        Fields of :class:`~clutch_ros.mpc.problem.EmpcConfig` (``horizon=3``, ...).
+
+    Raises
+    ------
+    PartitionFormatError
+        The file is missing, truncated, corrupt or not a partition.
+    PartitionMismatchError
+        The file was built for another model, configuration or solver version.
+    """
+
+    name = "empc"
+
+    def __init__(self, plant: DrivelineParams, *, partition_file: str = "", config_file: str = "",
+                 engine_lag_compensation: bool = True, **overrides: Any) -> None:
+        config = design_config(config_file, **overrides)
+        super().__init__(plant, config, engine_lag_compensation)
+        path = Path(partition_file) if partition_file else packaged_partition_path()
+        identity = self.problem.identity(SOLVER_VERSION)
+        self.partition: Partition = load_partition(path, expected_digest=str(identity["digest"]),
+                                                   expected_header=identity)
+        self.partition_file = str(path)
+        self._center, self._halfwidth = self.partition.center, self.partition.halfwidth
+        if self.partition.cost_quadratic is None:
+            self.locator: ValueLocator | PointLocator = ValueLocator(self.partition)
+            self._normalise = False
+        else:
+            self.locator = PointLocator(self.partition)
+            self._normalise = True
+
+    def step(self, y: Measurement, ref: ReferenceSample) -> ControlOutput:
+        theta = self.parameter(y, ref)
+        if not self.in_box(theta):
+            return self._finish(None, theta, sequence=-1, region=-1)
+        th = (theta - self._center) / self._halfwidth if self._normalise else theta
+        u, loc = self.locator.first_move(th)
+        sequence = int(self.partition.sequence[loc.region]) if loc.region >= 0 else -1
+        return self._finish(u, theta, sequence=sequence, region=loc.region)
+
+
+class OnlineMpcController(_LaunchMpc):
+    """The launch MPC solved online at every step.
+
+    Parameters
+    ----------
+    plant : DrivelineParams
+        Nominal design parameters.
+    solver : str
+        ``"daqp"`` (the regularised QP that the explicit solution stores; default)
+        or ``"highs"`` (the plain LP of the infinity-norm cost).
+    config_file : str
+        MPC design file; empty for the defaults.
+    **overrides
+        Fields of :class:`~clutch_ros.mpc.problem.EmpcConfig`.
+    """
+
+    name = "mpc"
+
+    def __init__(self, plant: DrivelineParams, *, solver: str = "daqp", config_file: str = "",
+                 engine_lag_compensation: bool = True, **overrides: Any) -> None:
+        if solver not in ("daqp", "highs"):
+            raise ParameterError("solver", f"{solver!r} is not one of daqp, highs")
+        config = design_config(config_file, **overrides)
+        super().__init__(plant, config, engine_lag_compensation)
+        self.solver = OnlineSolver(self.problem, backend=solver)
+
+    def step(self, y: Measurement, ref: ReferenceSample) -> ControlOutput:
+        theta = self.parameter(y, ref)
+        if not self.in_box(theta):
+            return self._finish(None, theta, sequence=-1, region=-1)
+        solution = self.solver.solve(theta)
+        if not solution.feasible:
+            return self._finish(None, theta, sequence=-1, region=-1, infeasible=True)
+        return self._finish(solution.u, theta, sequence=solution.sequence, region=-1)
+
+
+def launch(strategy: str = "empc", *, clutch_mu: float = 0.2, engine_disturbance: float = 0.0,
+           disturbance_start: float = 0.0, duration: float = 2.0, options: dict[str, Any] | None = None,
+           plant: DrivelineParams | None = None) -> Any:
+    """One headless launch of ``strategy`` ('empc' or 'mpc') on the reduced plant, behind the supervisor.
+
+    ``clutch_mu`` is the true friction coefficient; ``engine_disturbance`` (Nm)
+    is added to the applied engine torque from ``disturbance_start`` (s) on.
+    Returns the :class:`~clutch_ros.trace.RunTrace` of :func:`clutch_ros.sim.simulate`.
+    """
+    from ..sim import StepDisturbance, simulate
+
+    plant = (plant or DrivelineParams()).replace(clutch_mu=clutch_mu, plant_model="reduced")
+    disturbance = StepDisturbance(start=disturbance_start, engine_torque=engine_disturbance) \
+        if engine_disturbance else None
+    return simulate(controller=strategy, plant=plant, duration=duration, disturbance=disturbance,
+                    options=options)

@@ -1,0 +1,67 @@
+"""``clutch_ros build-empc``: build the explicit launch MPC partition offline.
+
+Example::
+
+    clutch_ros build-empc --config config/empc.yaml --out bags/empc_n3.npz --horizon 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from ..mpc.build import build_partition
+from ..mpc.partition import save_partition
+from ..params import DrivelineParams, ParameterError
+from .empc import design_config
+
+__all__ = ["main"]
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="clutch_ros build-empc", description=__doc__.splitlines()[0])
+    parser.add_argument("--config", default="", help="MPC design file (ROS parameter YAML, section /** or empc_build); "
+                                                     "default: the built-in design, equal to config/empc.yaml")
+    parser.add_argument("--plant", default="", help="driveline parameter file (section /** or plant); default: Table 1")
+    parser.add_argument("--out", required=True, help="partition file to write (.npz)")
+    parser.add_argument("--horizon", type=int, default=None, help="override the horizon N of the config")
+    parser.add_argument("--cost", choices=("inf", "quadratic"), default=None, help="override the stage cost")
+    parser.add_argument("--samples", type=int, default=2000, help="random points per completion round of each sequence")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the completion sampling")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    parser.add_argument("--json", action="store_true", help="print the build summary as JSON")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+    overrides = {k: v for k, v in (("horizon", args.horizon), ("cost", args.cost)) if v is not None}
+    try:
+        config = design_config(args.config, **overrides)
+        plant = DrivelineParams.from_yaml(args.plant) if args.plant else DrivelineParams()
+    except ParameterError as exc:
+        print(f"clutch_ros build-empc: {exc}", file=sys.stderr)
+        return 2
+    partition = build_partition(plant, config, progress=not args.quiet, samples=args.samples, seed=args.seed,
+                                log=None if args.quiet else (lambda text: print(text, file=sys.stderr)))
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    save_partition(out, partition)
+    h = partition.header
+    summary = {
+        "file": str(out), "bytes": out.stat().st_size, "horizon": h["horizon"], "cost": h["cost"],
+        "regions": h["regions"], "distinct_laws": h["distinct_laws"], "mode_sequences": h["mode_sequences"],
+        "halfspaces": h["halfspaces"], "build_seconds": h["build_seconds"], "region_seconds": h["region_seconds"],
+        "load_average_at_start": h["build_load_average"], "digest": h["digest"],
+    }
+    if args.json:
+        print(json.dumps(summary, indent=2))
+    else:
+        print(f"N={summary['horizon']} ({summary['cost']} norm): {summary['regions']} regions, "
+              f"{summary['distinct_laws']} distinct first-move laws, {summary['mode_sequences']} mode sequences, "
+              f"built in {summary['build_seconds']:.1f} s (load average {summary['load_average_at_start'][0]:.2f}); "
+              f"wrote {out} ({summary['bytes'] / 1e6:.2f} MB)")
+    return 0
