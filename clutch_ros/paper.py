@@ -163,7 +163,7 @@ class Durations:
     mpc: float
 
 
-FULL = Durations(launch=3.0, continuous=6.0, mpc=2.0)
+FULL = Durations(launch=3.0, continuous=6.0, mpc=3.0)
 QUICK = Durations(launch=1.5, continuous=1.0, mpc=0.6)
 
 
@@ -664,6 +664,10 @@ def _claim_fig4_lockup(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
     explicit = res.get("fig4_empc_n2")
     if explicit is None:
         return NOT_AVAILABLE, res.why_missing("fig4_empc_n2") + "." + side
+    if online is not None:
+        d_speed, d_shaft, _ = _trace_difference(explicit, online)
+        side += (f" Explicit against online N=2: max engine speed difference {_f(d_speed)} rpm, RMS T_s difference "
+                 f"{_f(d_shaft)} Nm.")
     lock = explicit.metrics["lockup_time_s"]
     verdict = SUPPORTED if lock is not None and abs(lock - 0.8) <= 0.2 else CONTRADICTED
     return verdict, (f"explicit MPC N=2, reduced plant: lock-up {_t(lock)} within a {explicit.run.duration:g} s "
@@ -695,6 +699,16 @@ def _claim_fig4_regions(res: _Results, extra: dict[str, Any]) -> tuple[str, str]
                      f"({laws} distinct laws) in the partition; {fallback} steps outside it (fallback law)")
 
 
+def _trace_difference(a: RunResult, b: RunResult) -> tuple[float, float, float]:
+    """Max engine speed difference (rpm), RMS drive-shaft torque difference (Nm) and max |r| (Nm) of two runs."""
+    ta, tb = a.trace, b.trace
+    assert ta is not None and tb is not None
+    n = min(len(ta), len(tb))
+    d_speed = float(np.max(np.abs(ta.engine_speed[:n] - tb.engine_speed[:n]))) / RPM
+    d_shaft = float(np.sqrt(np.mean((ta.shaft_torque[:n] - tb.shaft_torque[:n]) ** 2)))
+    return d_speed, d_shaft, float(np.max(np.abs(ta.reference[:n])))
+
+
 def _claim_fig4_horizon(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
     pairs = [("fig4_empc_n2", k) for k in res.results
              if k.startswith("fig4_empc_n") and k != "fig4_empc_n2" and not k.endswith("_extended")]
@@ -706,14 +720,8 @@ def _claim_fig4_horizon(res: _Results, extra: dict[str, Any]) -> tuple[str, str]
         if a is None or b is None:
             lines.append(res.why_missing(short if a is None else long))
             continue
-        ta, tb = a.trace, b.trace
-        assert ta is not None and tb is not None
-        n = min(len(ta), len(tb))
-        d_speed = float(np.max(np.abs(ta.engine_speed[:n] - tb.engine_speed[:n]))) / RPM
-        d_shaft = float(np.sqrt(np.mean((ta.shaft_torque[:n] - tb.shaft_torque[:n]) ** 2)))
-        scale = float(np.max(np.abs(ta.reference[:n])))
-        same = d_speed <= 50.0 and d_shaft <= 0.05 * scale
-        verdicts.append(same)
+        d_speed, d_shaft, scale = _trace_difference(a, b)
+        verdicts.append(d_speed <= 50.0 and d_shaft <= 0.05 * scale)
         lines.append(f"{short} vs {long}: lock-up {_t(a.metrics['lockup_time_s'])} vs "
                      f"{_t(b.metrics['lockup_time_s'])}, max engine speed difference {_f(d_speed)} rpm, "
                      f"RMS T_s difference {_f(d_shaft)} Nm ({_pct(d_shaft / scale if scale else None)} of max r)")
@@ -900,21 +908,25 @@ def _flag_counts(result: RunResult) -> str:
 def _claim_disturbance(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
     step = f"{DISTURBANCE_TORQUE:g}"
     lines, shares = [], []
+    undisturbed = 0.0
     for key in ("dist_empc", f"dist_empc_plus{step}", f"dist_empc_minus{step}"):
         result = res.get(key)
         if result is None:
             lines.append(res.why_missing(key))
             continue
         lines.append(f"{key}: {_flag_counts(result)}")
-        if key != "dist_empc":
-            m = result.metrics
-            shares.append((m["infeasible_steps"] + m["fallback_steps"]) / len(result.trace))
+        m = result.metrics
+        share = (m["infeasible_steps"] + m["fallback_steps"]) / len(result.trace)
+        if key == "dist_empc":
+            undisturbed = share
+        else:
+            shares.append(share)
     for key in (f"dist_mpc_plus{step}", f"dist_mpc_minus{step}", f"dist_pwlq_plus{step}", f"dist_pwlq_minus{step}"):
         result = res.get(key)
         lines.append(f"{key}: {_flag_counts(result)}" if result is not None else res.why_missing(key))
     if not shares:
         return NOT_AVAILABLE, f"mu {DISTURBANCE_MU:g}: " + "; ".join(lines)
-    verdict = SUPPORTED if min(shares) >= 0.05 else PARTLY if max(shares) > 0.0 else CONTRADICTED
+    verdict = SUPPORTED if min(shares) >= 0.05 else PARTLY if max(shares) > undisturbed else CONTRADICTED
     return verdict, f"mu {DISTURBANCE_MU:g}: " + "; ".join(lines)
 
 
@@ -1011,7 +1023,8 @@ CLAIMS: tuple[tuple[str, str, str, ClaimFunction], ...] = (
      "supported if the explicit MPC's median step time is at least 10 times the PWLQ's", _claim_compute),
     ("disturbance", "Sec. 3.3.2: under disturbances the explicit MPC is very often infeasible.",
      f"supported if at least 5 % of the steps are infeasible or fall back in each of the +/-{DISTURBANCE_TORQUE:g} Nm "
-     "engine torque step runs", _claim_disturbance),
+     "engine torque step runs; contradicted if no step run has a larger share than the run without a step",
+     _claim_disturbance),
     ("unstable-100hz", "SPEC 3: the published PWLQ gains are unstable when sampled at 100 Hz.",
      "supported if the ZOH spectral radius of the published slip loop at 100 Hz exceeds 1", _claim_unstable),
     ("paper-continuous", "The published gains work in continuous time (the paper's own setting).",
