@@ -24,8 +24,10 @@
     regularization: 0.001
     # stick band eta of the mode switch (eq 19) (rad/s)
     stick_band: 0.5
-    # minimum engine speed w_e,min (soft) (rad/s)
+    # minimum engine speed w_e,min the launch must respect (rad/s)
     engine_speed_min: 115.19173063162575
+    # back-off added to w_e,min in the soft state constraint, for the engine lag and actuator dynamics the design model omits (rad/s)
+    engine_speed_margin: 3.141592653589793
     # u_min = [T_c, T_e] (Nm)
     input_min: [0.0, 0.0]
     # u_max = [T_c, T_e] (Nm)

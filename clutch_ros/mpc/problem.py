@@ -13,7 +13,8 @@ subject to :math:`x_{k+1} = A_{\\sigma_k} x_k + B_{\\sigma_k} u_k`,
 :math:`u_{min} \\le u_k \\le u_{max}`,
 :math:`\\Delta u_{min} \\le u_k - u_{k-1} \\le \\Delta u_{max}` (``u_{-1}`` is the
 previous applied input), and the softened state constraints
-:math:`w_{e,k} \\ge w_{e,min} - s_k`, :math:`(w_e - w_c)_k \\ge -s_k`, :math:`s_k \\ge 0`.
+:math:`w_{e,k} \\ge w_{e,min} + \\delta - s_k` (``delta`` a back-off for the
+engine lag the design model omits), :math:`(w_e - w_c)_k \\ge -s_k`, :math:`s_k \\ge 0`.
 The stage term at ``k = 0`` depends on the parameter only, is the same for
 every input sequence and is left out. The quadratic option replaces each norm
 by the squared weighted 2-norm.
@@ -88,7 +89,9 @@ class EmpcConfig(ParamsBase):
     slack_weight: float = spec(1.0e4, "weight rho of the state-constraint slack", lo=1.0, hi=1e9)
     regularization: float = spec(1.0e-3, "exact-regularisation weight on the scaled input moves", lo=1e-12, hi=1e-1)
     stick_band: float = spec(0.5, "stick band eta of the mode switch (eq 19)", unit="rad/s", lo=0.0, hi=20.0)
-    engine_speed_min: float = spec(1100 * RPM, "minimum engine speed w_e,min (soft)", unit="rad/s", lo=0.0, hi=800.0)
+    engine_speed_min: float = spec(1100 * RPM, "minimum engine speed w_e,min the launch must respect", unit="rad/s", lo=0.0, hi=800.0)
+    engine_speed_margin: float = spec(30 * RPM, "back-off added to w_e,min in the soft state constraint, for the "
+                                      "engine lag and actuator dynamics the design model omits", unit="rad/s", lo=0.0, hi=200.0)
     input_min: tuple[float, ...] = spec((0.0, 0.0), "u_min = [T_c, T_e]", unit="Nm", lo=-1000.0, hi=5000.0)
     input_max: tuple[float, ...] = spec((195.0, 120.0), "u_max = [T_c, T_e]", unit="Nm", lo=-1000.0, hi=5000.0)
     input_rate_min: tuple[float, ...] = spec((-780.0, -1000.0), "lower rate limit of [T_c, T_e]", unit="Nm/s", lo=-1e6, hi=0.0)
@@ -300,7 +303,8 @@ class MpcProblem:
             s = self._var(f"s{k}")
             le(_Affine(s.Z * -1, s.P, s.c))                                 # s >= 0
             we = xs[k].rows([0])
-            le(one.scale(np.array([[cfg.engine_speed_min]])) - we - s)      # w_e >= w_e,min - s
+            w_bound = cfg.engine_speed_min + cfg.engine_speed_margin
+            le(one.scale(np.array([[w_bound]])) - we - s)                   # w_e >= w_e,min + margin - s
             le(_Affine(-xs[k].Z[[1]], -xs[k].P[[1]], -xs[k].c[[1]]) - s)    # slip >= -s
 
         Qd, Pd, Rd = (np.asarray(v) for v in (cfg.state_weight, cfg.terminal_weight, cfg.input_rate_weight))
