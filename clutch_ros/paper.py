@@ -69,7 +69,7 @@ from .driveline_base import engine_request
 from .driveline_reduced import reduced_mechanics, stuck_clutch_torque
 from .metrics import EXTRA_KEYS, METRIC_KEYS, launch_metrics
 from .params import RPM, DrivelineParams, ParameterError
-from .reference import ReferenceGenerator, ReferenceParams
+from .reference import ReferenceGenerator, ReferenceParams, launch_speed
 from .signals import Measurement, ReferenceSample
 from .sim import StepDisturbance, design_parameters, simulate
 from .trace import RunTrace
@@ -304,6 +304,7 @@ def continuous_reference(*, controller: str = "pwlq_paper", plant: DrivelinePara
     confirm = settings.lock_confirm_samples * p.sample_time
     band = settings.lock_band
     clutch_side = p.driveline_inertia / p.gear_ratio**2  # J_d referred to the clutch shaft (kg m^2)
+    launch_speed_value = launch_speed(reference, reference.pedal)
 
     # state [w_e, w_c, w_v, T_s, T_e]
     x = [p.initial_engine_speed, p.initial_vehicle_speed * p.gear_ratio / p.wheel_radius,
@@ -317,7 +318,7 @@ def continuous_reference(*, controller: str = "pwlq_paper", plant: DrivelinePara
         w_e, w_c, w_v, T_s, T_e = s
         r = generator.evaluate(t)
         stamp = int(round(t * 1e9))
-        ref = ReferenceSample(stamp, *r, engine_launch_speed=0.0, pedal=reference.pedal)
+        ref = ReferenceSample(stamp, *r, engine_launch_speed=launch_speed_value, pedal=reference.pedal)
         out = law.step(Measurement(stamp, w_e, w_c, w_v, T_e, transmitted, T_s), ref)
         demand = out.command.clutch_torque
         if clamp_start is not None:
@@ -349,7 +350,7 @@ def continuous_reference(*, controller: str = "pwlq_paper", plant: DrivelinePara
             accel = rhs(t, x)[2] * p.wheel_radius
             rows.append((t, w_e, w_c, w_v, T_e, transmitted, T_s, w_v * p.wheel_radius, accel,
                          ref.r, ref.r_d1, ref.r_d2, ref.r_d3, demand, request, float(stuck), float(mode),
-                         float(w_e < p.stall_speed)))
+                         float(w_e < p.stall_speed), ref.engine_launch_speed))
         if n == steps:
             break
         k1 = rhs(t, x)
@@ -382,7 +383,8 @@ def continuous_reference(*, controller: str = "pwlq_paper", plant: DrivelinePara
     table = np.array(rows)
     names = ("time", "engine_speed", "clutch_speed", "wheel_speed", "engine_torque", "clutch_torque",
              "shaft_torque", "vehicle_speed", "vehicle_accel", "reference", "reference_d1", "reference_d2",
-             "reference_d3", "clutch_demand", "engine_request", "locked", "controller_mode", "stalled")
+             "reference_d3", "clutch_demand", "engine_request", "locked", "controller_mode", "stalled",
+             "engine_launch_speed")
     columns: dict[str, Any] = {name: table[:, j] for j, name in enumerate(names)}
     for name in ("locked", "stalled"):
         columns[name] = columns[name] != 0.0
@@ -424,11 +426,12 @@ def execute(run: Run) -> RunResult:
 def _regulated_radius(closed: np.ndarray) -> float:
     """Spectral radius of a stick-mode loop over the states the stick law regulates.
 
-    In stick the slip speed (state 0) is held (continuous design model:
-    eigenvalue 1 under ZOH) or mapped to zero, and an actuator state (state 4)
-    acts on nothing; neither is driven by the others, so the loop matrix is
-    block triangular and the shaft twist rate, shaft torque and engine torque
-    (states 1-3) carry the eigenvalues that decide stability.
+    In stick the slip speed (state 0) has no dynamics: nothing drives it, so it
+    contributes the eigenvalue 1 under ZOH whatever the law. The clutch
+    actuator state (state 4, when the design has one) drives nothing in stick,
+    where the controller counts its error as zero. The loop is therefore block
+    triangular, and the block of the shaft twist rate, shaft torque and engine
+    torque (states 1-3) holds the eigenvalues that decide stability.
     """
     return float(max(abs(np.linalg.eigvals(closed[1:4, 1:4]))))
 

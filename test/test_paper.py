@@ -182,3 +182,31 @@ def test_bad_selection_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert cli_main(["paper", "--out", str(tmp_path), "--only", "fig5,fig7"]) == 2
     assert "'fig7'" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())
+
+
+def test_continuous_reference_obeys_the_shaft_law_and_closes_at_the_slow_pole() -> None:
+    plant = DrivelineParams(clutch_mu=0.2)
+    trace = continuous_reference(plant=plant, duration=3.0)
+    twist = trace.clutch_speed / plant.gear_ratio - trace.wheel_speed
+    # T_s' = k_s (w_c/i - w_v): shaft torque increments against the trapezoid of the twist rate
+    increments = np.diff(trace.shaft_torque)
+    predicted = plant.shaft_stiffness * 0.5 * (twist[1:] + twist[:-1]) * np.diff(trace.time)
+    np.testing.assert_allclose(increments, predicted, atol=0.01 * np.max(np.abs(increments)))
+    # the slip closes at the slowest pole of A_1 + B_1 L_1 (published gains, continuous time)
+    gains = json.loads((Path(__file__).resolve().parent.parent / "clutch_ros" / "data" / "pwlq_paper.json")
+                       .read_text())["gains"]["slip"]
+    model = pwlq_model(plant)
+    slowest = max(np.linalg.eigvals(model.slip.A + model.slip.B @ np.asarray(gains)[:, :4]).real)
+    window = (trace.time >= 1.5) & (trace.time <= 3.0)
+    rate = np.polyfit(trace.time[window], np.log(trace.slip_speed[window]), 1)[0]
+    assert rate == pytest.approx(slowest, rel=0.1)
+    assert not trace.locked.any() and np.isnan(trace.compute_time_us).all()  # no lock-up within 3 s; no step timing
+
+
+def test_continuous_reference_refuses_what_it_cannot_run() -> None:
+    from clutch_ros.params import ParameterError
+
+    with pytest.raises(ParameterError, match="pi"):
+        continuous_reference(controller="pi", plant=DrivelineParams(), duration=0.1)
+    with pytest.raises(ParameterError, match="step"):
+        continuous_reference(plant=DrivelineParams(), duration=0.1, step=3e-4)
