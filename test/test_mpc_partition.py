@@ -1,0 +1,122 @@
+"""The partition file: round trip, and refusal of corrupt, truncated and mismatched files."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from clutch_ros.control.base import make_controller
+from clutch_ros.control.empc import ExplicitMpcController, packaged_partition_path
+from clutch_ros.mpc.build import build_partition
+from clutch_ros.mpc.locate import ValueLocator
+from clutch_ros.mpc.online import OnlineSolver
+from clutch_ros.mpc.partition import (SOLVER_VERSION, PartitionError, PartitionFormatError, PartitionMismatchError,
+                                      load_partition, save_partition)
+from clutch_ros.mpc.problem import EmpcConfig, MpcProblem
+from clutch_ros.params import DrivelineParams
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, EmpcConfig]:
+    """An N=1 partition built here (a few seconds)."""
+    config = EmpcConfig(horizon=1)
+    partition = build_partition(DrivelineParams(), config, progress=False, samples=500)
+    path = tmp_path_factory.mktemp("empc") / "n1.npz"
+    save_partition(path, partition)
+    return path, config
+
+
+def test_round_trip_and_counts(small: tuple[Path, EmpcConfig]) -> None:
+    path, config = small
+    problem = MpcProblem(DrivelineParams(), config)
+    identity = problem.identity(SOLVER_VERSION)
+    p = load_partition(path, expected_digest=str(identity["digest"]))
+    assert p.header["regions"] == p.nregions > 0
+    assert p.header["mode_sequences"] == 2
+    assert 1 <= p.distinct_laws() <= p.nregions
+    # Every region's law reproduces the online optimum at its Chebyshev-like interior points.
+    locator, solver = ValueLocator(p), OnlineSolver(problem)
+    for th in np.random.default_rng(1).uniform(-1, 1, (300, 7)):
+        u, loc = locator.first_move(problem.denormalize(th))
+        assert u is not None
+        np.testing.assert_allclose(u, solver.solve_normalised(th).u, atol=1e-6 * 195.0)
+
+
+def test_packaged_partition_matches_the_default_controller() -> None:
+    ctrl = make_controller("empc", DrivelineParams())
+    assert isinstance(ctrl, ExplicitMpcController)
+    assert ctrl.partition.header["horizon"] == 2
+    assert ctrl.partition.nregions >= 5000
+    assert packaged_partition_path().stat().st_size < 5_000_000
+
+
+def test_truncated_file_is_refused(tmp_path: Path) -> None:
+    raw = packaged_partition_path().read_bytes()
+    bad = tmp_path / "truncated.npz"
+    bad.write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(PartitionFormatError, match="truncated"):
+        load_partition(bad)
+    with pytest.raises(PartitionFormatError):
+        ExplicitMpcController(DrivelineParams(), partition_file=str(bad))
+
+
+def test_corrupt_file_is_refused(tmp_path: Path) -> None:
+    raw = bytearray(packaged_partition_path().read_bytes())
+    for k in range(len(raw) // 3, len(raw) // 3 + 64):
+        raw[k] ^= 0x5A
+    bad = tmp_path / "corrupt.npz"
+    bad.write_bytes(bytes(raw))
+    with pytest.raises(PartitionFormatError):
+        ExplicitMpcController(DrivelineParams(), partition_file=str(bad))
+
+
+def test_tampered_arrays_are_refused(tmp_path: Path) -> None:
+    """A well-formed archive whose arrays differ from the recorded content hash."""
+    with np.load(packaged_partition_path()) as data:
+        contents = {k: data[k] for k in data.files}
+    contents["law"] = contents["law"] * 1.0001
+    bad = tmp_path / "tampered.npz"
+    np.savez(bad, **contents)
+    with pytest.raises(PartitionFormatError, match="SHA-256"):
+        load_partition(bad)
+
+
+def test_not_a_partition_and_missing_file(tmp_path: Path) -> None:
+    junk = tmp_path / "junk.npz"
+    junk.write_text("not an archive")
+    with pytest.raises(PartitionFormatError):
+        load_partition(junk)
+    other = tmp_path / "other.npz"
+    np.savez(other, x=np.zeros(3))
+    with pytest.raises(PartitionFormatError, match="header"):
+        load_partition(other)
+    with pytest.raises(PartitionFormatError, match="cannot be read"):
+        load_partition(tmp_path / "missing.npz")
+
+
+def test_mismatched_hash_names_what_differs(small: tuple[Path, EmpcConfig], tmp_path: Path) -> None:
+    path, _ = small
+    # The N=1 file offered to the default (N=2) controller.
+    with pytest.raises(PartitionMismatchError, match="horizon") as info:
+        ExplicitMpcController(DrivelineParams(), partition_file=str(path))
+    assert isinstance(info.value, PartitionError)
+    assert any("horizon" in d for d in info.value.differences)
+    # Another plant: the model matrices differ.
+    with pytest.raises(PartitionMismatchError, match="design model"):
+        ExplicitMpcController(DrivelineParams(shaft_stiffness=5000.0))
+    # Another solver version in the header.
+    copy = tmp_path / "copy.npz"
+    shutil.copy(packaged_partition_path(), copy)
+    with np.load(copy) as data:
+        contents = {k: data[k] for k in data.files}
+    header = json.loads(str(contents["header"]))
+    header["solver_version"] = "empc-0"
+    header["digest"] = "0" * 64
+    contents["header"] = np.array(json.dumps(header))
+    np.savez(copy, **contents)
+    with pytest.raises(PartitionMismatchError, match="solver version"):
+        ExplicitMpcController(DrivelineParams(), partition_file=str(copy))
