@@ -205,3 +205,24 @@ def test_json_has_no_nan(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> 
     m = json.loads(out)
     assert m["lockup_time_s"] is None and m["post_lock_ts_p2p_Nm"] is None
     assert all(not (isinstance(v, float) and math.isnan(v)) for v in m.values())
+
+
+SAMPLES = sorted(p for p in (Path(__file__).parents[1] / "bags" / "samples").glob("*") if p.is_dir())
+
+
+@pytest.mark.parametrize("sample", SAMPLES, ids=[p.name for p in SAMPLES])
+def test_sample_bags_open_in_both_readers_and_analyse(sample: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from rosbags.rosbag2 import Reader as RosbagsReader
+
+    from clutch_ros.bag import BagReader
+
+    ours = BagReader(sample)
+    assert not ours.truncated
+    with RosbagsReader(sample) as reader:
+        assert {c.topic: c.msgcount for c in reader.connections} == \
+            {name: info.message_count for name, info in ours.topics().items()}
+    code, out, err = run(capsys, str(sample), "--json")
+    assert code == 0, err
+    m = json.loads(out)
+    assert m["duration_s"] == pytest.approx(3.0, abs=0.011)
+    assert m["compute_time_median_us"] is not None
