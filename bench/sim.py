@@ -10,7 +10,9 @@ Figures (medians where repeated):
   steps, supervised controller steps and the rest;
 * a sweep of ``--launches`` launches (uniform random mu in 0.1..0.5, metrics of
   each) on ``--jobs`` processes through :func:`clutch_ros.sweep.run_study`:
-  wall time and launches per minute.
+  wall time and launches per minute, and the processor time the launches took,
+  which divided by the processes is the wall time the sweep needs when its
+  cores are not shared.
 
 Targets: at least 300x real time for one launch, 10,000 launches within 60 s.
 The machine may be shared: the load average before and after each part is
@@ -55,21 +57,18 @@ def load() -> list[float]:
 def one_launch(controller: str, repeats: int) -> dict[str, object]:
     """Median wall time of a 3 s launch and its split into plant, controller and the rest."""
     plant = DrivelineParams()
-    simulate(controller=controller, plant=plant, duration=DURATION)  # warm caches and imports
-    walls, controls = [], []
-    trace = None
-    for _ in range(repeats):
-        start = time.perf_counter()
-        trace = simulate(controller=controller, plant=plant, duration=DURATION)
-        walls.append(time.perf_counter() - start)
-        controls.append(float(np.sum(trace.compute_time_us)) * 1e-6)
-    assert trace is not None
+    trace = simulate(controller=controller, plant=plant, duration=DURATION)
     commands = [Command(clutch_torque=float(c), engine_torque=float(e))
                 for c, e in zip(trace.clutch_demand[:-1], trace.engine_request[:-1])]
-    plants = []
-    for _ in range(repeats):
+    walls, cpus, controls, plants = [], [], [], []
+    for _ in range(repeats):  # interleaved, so that both see the same load
+        start, cpu_start = time.perf_counter(), time.process_time()
+        trace = simulate(controller=controller, plant=plant, duration=DURATION)
+        walls.append(time.perf_counter() - start)
+        cpus.append(time.process_time() - cpu_start)
+        controls.append(float(np.sum(trace.compute_time_us)) * 1e-6)
         start = time.perf_counter()
-        driveline = Driveline(plant)
+        driveline = Driveline(plant)  # the plant alone: built, reset and stepped with the same commands
         driveline.reset()
         for command in commands:
             driveline.step(command)
@@ -79,6 +78,8 @@ def one_launch(controller: str, repeats: int) -> dict[str, object]:
         "controller": controller,
         "wall_ms": wall * 1e3,
         "real_time_factor": DURATION / wall,
+        "cpu_ms": statistics.median(cpus) * 1e3,
+        "real_time_factor_cpu": DURATION / statistics.median(cpus),
         "plant_ms": statistics.median(plants) * 1e3,
         "controller_ms": statistics.median(controls) * 1e3,
         "other_ms": (wall - statistics.median(plants) - statistics.median(controls)) * 1e3,
@@ -97,6 +98,7 @@ def sweep(launches: int, jobs: int, controller: str) -> dict[str, object]:
     wall = time.perf_counter() - start
     failed = sum(1 for r in rows if r.get("error"))
     per_launch = [r["wall_time_s"] for r in rows]
+    cpu = sum(r["cpu_time_s"] for r in rows)
     return {
         "controller": controller,
         "launches": len(rows),
@@ -105,6 +107,10 @@ def sweep(launches: int, jobs: int, controller: str) -> dict[str, object]:
         "launches_per_minute": len(rows) / wall * 60.0,
         "time_for_10000_s": wall / len(rows) * 10_000,
         "per_launch_median_ms": statistics.median(per_launch) * 1e3,
+        "per_launch_cpu_median_ms": statistics.median(r["cpu_time_s"] for r in rows) * 1e3,
+        "cpu_s": cpu,
+        # the processor time of every launch spread over the processes: the wall time with free cores
+        "time_for_10000_s_on_free_cores": cpu / len(rows) * 10_000 / jobs,
         "failed": failed,
         "locked_fraction": sum(1 for r in rows if r.get("lockup_time_s") is not None) / len(rows),
     }
@@ -137,6 +143,7 @@ def main() -> int:
         singles.append(figures)
         print(f"{name:14s} one {DURATION:g} s launch: {figures['wall_ms']:7.2f} ms median "
               f"= {figures['real_time_factor']:6.0f}x real time "
+              f"(processor time {figures['cpu_ms']:.2f} ms = {figures['real_time_factor_cpu']:.0f}x) "
               f"(plant {figures['plant_ms']:.2f} ms, controller {figures['controller_ms']:.2f} ms, "
               f"rest {figures['other_ms']:.2f} ms)")
     result["one_launch"] = {"load_before": load_before, "load_after": load(), "runs": singles}
@@ -147,6 +154,9 @@ def main() -> int:
     print(f"sweep of {figures['launches']} launches ({args.controller}) on {args.jobs} processes: "
           f"{figures['wall_s']:.1f} s, {figures['launches_per_minute']:.0f} launches/min, "
           f"10,000 launches in {figures['time_for_10000_s']:.1f} s; load {load_before} -> {load()}")
+    print(f"  processor time {figures['per_launch_cpu_median_ms']:.2f} ms per launch (median, wall "
+          f"{figures['per_launch_median_ms']:.2f} ms): 10,000 launches on {args.jobs} free cores would take "
+          f"{figures['time_for_10000_s_on_free_cores']:.1f} s")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"written {args.out}")

@@ -264,11 +264,15 @@ def _split(point: Mapping[str, Any]) -> tuple[dict[str, dict[str, Any]], float |
 
 
 def run_launch(point: Mapping[str, Any], duration: float) -> dict[str, Any]:
-    """Simulate one launch of a study and return its parameters and metrics as one row."""
+    """Simulate one launch of a study and return its parameters and metrics as one row.
+
+    The row ends with ``error`` (empty when the launch ran), ``wall_time_s`` and
+    ``cpu_time_s``, the wall-clock and processor time of the launch and its metrics.
+    """
     from .sim import design_parameters, simulate
 
     row: dict[str, Any] = dict(point)
-    started = time.perf_counter()
+    started, cpu_started = time.perf_counter(), time.process_time()
     try:
         groups, pedal = _split(point)
         plant = DrivelineParams.from_mapping(groups["plant"])
@@ -283,6 +287,7 @@ def run_launch(point: Mapping[str, Any], duration: float) -> dict[str, Any]:
         row.update({key: None for key in METRIC_KEYS})
         row["error"] = f"{type(exc).__name__}: {exc}"
     row["wall_time_s"] = time.perf_counter() - started
+    row["cpu_time_s"] = time.process_time() - cpu_started
     return row
 
 
