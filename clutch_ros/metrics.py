@@ -191,6 +191,28 @@ def _finite_or_none(value: float) -> float | None:
     return float(value) if math.isfinite(value) else None
 
 
+_RUN_RECORD = "clutch_ros.run"
+"""Metadata record of a bag that holds every node's parameters (:mod:`clutch_ros.bag.metadata`)."""
+
+
+def _plant_value(trace: Any, name: str) -> float:
+    """A driveline parameter of the recorded plant, else its default.
+
+    Looked up in ``metadata['plant']`` (headless runs) and in the plant node's
+    parameters of a bag's run record.
+    """
+    metadata = getattr(trace, "metadata", None) or {}
+    record = metadata.get(_RUN_RECORD)
+    parameters = record.get("parameters") if isinstance(record, Mapping) else None
+    candidates = [metadata.get("plant")]
+    if isinstance(parameters, Mapping):
+        candidates += [parameters.get("/plant"), parameters.get("plant")]
+    for plant in candidates:
+        if isinstance(plant, Mapping) and isinstance(plant.get(name), (int, float)):
+            return float(plant[name])
+    return float(getattr(_DEFAULT_PLANT, name))
+
+
 def _acceleration(trace: Any, time: NDArray[np.float64], wheel_radius: float, window_s: float) -> NDArray[np.float64]:
     """Recorded vehicle acceleration, else the derivative of vehicle speed, else of ``R_w w_wheel``."""
     accel = np.asarray(getattr(trace, "vehicle_accel", np.full(time.size, np.nan)), dtype=float)
@@ -219,11 +241,13 @@ def launch_metrics(trace: Any, *, lock_band: float | None = None, stall_speed: f
         Stick band eta on ``|w_e - w_c|`` (rad/s); the trace's ``lock_band``
         attribute by default, else 0.5 rad/s.
     stall_speed : float, optional
-        Engine speed below which the engine counts as stalled (rad/s); the
-        default is that of :class:`~clutch_ros.params.DrivelineParams`. A
+        Engine speed below which the engine counts as stalled (rad/s); by
+        default the recorded plant's ``stall_speed`` (``metadata['plant']`` of a
+        headless run, the plant node's parameters in a bag), else that of
+        :class:`~clutch_ros.params.DrivelineParams`. A
         trace whose ``stalled`` flags are set counts as stalled as well.
     wheel_radius : float, optional
-        R_w (m), used only when neither ``vehicle_accel`` nor ``vehicle_speed``
+        R_w (m), from the metadata or the defaults like ``stall_speed``; used only when neither ``vehicle_accel`` nor ``vehicle_speed``
         was recorded and the acceleration is derived from ``wheel_speed``.
     jerk_window_s : float
         Window of the Savitzky-Golay jerk derivative (s), see :func:`jerk`.
@@ -253,8 +277,8 @@ def launch_metrics(trace: Any, *, lock_band: float | None = None, stall_speed: f
             raise MetricsError(f"array {name!r} has shape {arr.shape}, time has {time.shape}")
     if lock_band is None:
         lock_band = float(getattr(trace, "lock_band", 0.5))
-    stall = _DEFAULT_PLANT.stall_speed if stall_speed is None else float(stall_speed)
-    radius = _DEFAULT_PLANT.wheel_radius if wheel_radius is None else float(wheel_radius)
+    stall = _plant_value(trace, "stall_speed") if stall_speed is None else float(stall_speed)
+    radius = _plant_value(trace, "wheel_radius") if wheel_radius is None else float(wheel_radius)
     accel = _acceleration(trace, time, radius, jerk_window_s)
     flagged_stall = bool(np.any(np.asarray(getattr(trace, "stalled", False), dtype=bool)))
 

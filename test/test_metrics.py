@@ -216,3 +216,24 @@ def test_metrics_table_has_one_column_per_run_and_a_row_per_key() -> None:
     assert len(lines) == 2 + len(locked)
     lockup = next(line for line in lines if line.startswith("lockup_time_s"))
     assert lockup.split()[1:] == ["1", "null"]
+
+
+def test_stall_speed_comes_from_the_trace_metadata_when_recorded() -> None:
+    time = np.arange(101) * DT
+    engine = np.full(time.size, 550 * RPM)
+    columns = dict(engine_speed=engine, clutch_speed=engine)
+    trace = make_trace(101, **columns)
+    assert launch_metrics(trace)["stalled"] is False  # default stall speed 500 rpm
+    recorded = RunTrace.from_columns({name: getattr(trace, name) for name in trace.array_fields()},
+                                     metadata={"plant": {"stall_speed": 600 * RPM}})
+    metrics = launch_metrics(recorded)
+    assert metrics["stalled"] is True
+    np.testing.assert_allclose(metrics["stall_margin_rpm"], -50.0)
+
+
+def test_stall_speed_from_the_plant_parameters_a_bag_recorded() -> None:
+    engine = np.full(101, 550 * RPM)
+    trace = make_trace(101, engine_speed=engine, clutch_speed=engine)
+    recorded = RunTrace.from_columns({name: getattr(trace, name) for name in trace.array_fields()},
+                                     metadata={"clutch_ros.run": {"parameters": {"/plant": {"stall_speed": 60.0}}}})
+    assert launch_metrics(recorded)["stalled"] is True
