@@ -489,8 +489,8 @@ class Evidence:
     evidence: str
 
 
-SUPPORTED, CONTRADICTED, PARTLY, NOT_AVAILABLE, NOT_RUN = (
-    "supported", "contradicted", "partly supported", "not available in this build", "not run")
+SUPPORTED, CONTRADICTED, PARTLY, NOT_AVAILABLE, NOT_RUN, FAILED = (
+    "supported", "contradicted", "partly supported", "not available in this build", "not run", "run failed")
 
 
 def _f(value: Any, digits: int = 4) -> str:
@@ -528,9 +528,15 @@ class _Results:
             return f"run {key} not selected (--only)"
         return f"run {key}: {(result.error or '').split(' (', 1)[0]}"
 
-    def metric(self, key: str, name: str) -> Any:
-        result = self.get(key)
-        return None if result is None else result.metrics[name]
+    def missing_verdict(self, *keys: str) -> str:
+        """The verdict of a claim whose runs ``keys`` did not all produce a trace (the first missing one decides)."""
+        for key in keys:
+            result = self.results.get(key)
+            if result is None:
+                return NOT_RUN
+            if not result.ok:
+                return NOT_AVAILABLE if (result.error or "").startswith(NOT_AVAILABLE) else FAILED
+        return NOT_RUN
 
 
 def _window(trace: RunTrace, start: float, stop: float) -> np.ndarray:
@@ -666,7 +672,7 @@ def _claim_fig4_lockup(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
         side += f" {key}: lock-up {_t(extended.metrics['lockup_time_s'])}." if extended is not None else ""
     explicit = res.get("fig4_empc_n2")
     if explicit is None:
-        return NOT_AVAILABLE, res.why_missing("fig4_empc_n2") + "." + side
+        return res.missing_verdict("fig4_empc_n2"), res.why_missing("fig4_empc_n2") + "." + side
     if online is not None:
         d_speed, d_shaft, _ = _trace_difference(explicit, online)
         side += (f" Explicit against online N=2: max engine speed difference {_f(d_speed)} rpm, RMS T_s difference "
@@ -682,14 +688,14 @@ def _claim_fig4_stages(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
     side = "" if online is None else f" Online MPC N=2: {_stages_text(online)}."
     explicit = res.get("fig4_empc_n2")
     if explicit is None:
-        return NOT_AVAILABLE, res.why_missing("fig4_empc_n2") + "." + side
+        return res.missing_verdict("fig4_empc_n2"), res.why_missing("fig4_empc_n2") + "." + side
     return _stages_verdict(explicit), f"explicit MPC N=2: {_stages_text(explicit)}.{side}"
 
 
 def _claim_fig4_regions(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
     explicit = res.get("fig4_empc_n2")
     if explicit is None:
-        return NOT_AVAILABLE, res.why_missing("fig4_empc_n2")
+        return res.missing_verdict("fig4_empc_n2"), res.why_missing("fig4_empc_n2")
     trace = explicit.trace
     assert trace is not None
     used = np.unique(trace.controller_region[trace.controller_region >= 0])
@@ -729,7 +735,7 @@ def _claim_fig4_horizon(res: _Results, extra: dict[str, Any]) -> tuple[str, str]
                      f"{_t(b.metrics['lockup_time_s'])}, max engine speed difference {_f(d_speed)} rpm, "
                      f"RMS T_s difference {_f(d_shaft)} Nm ({_pct(d_shaft / scale if scale else None)} of max r)")
     if not verdicts:
-        return NOT_AVAILABLE, "; ".join(lines) or "no pair of horizons ran"
+        return res.missing_verdict(*(key for pair in pairs for key in pair)), "; ".join(lines)
     verdict = SUPPORTED if all(verdicts) else CONTRADICTED if not any(verdicts) else PARTLY
     return verdict, "; ".join(lines)
 
@@ -737,7 +743,7 @@ def _claim_fig4_horizon(res: _Results, extra: dict[str, Any]) -> tuple[str, str]
 def _claim_fig5(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
     keys = [k for k in ("fig5_pwlq", "fig5_pwlq_paper_ct") if res.get(k) is not None]
     if not keys:
-        return NOT_RUN, res.why_missing("fig5_pwlq")
+        return res.missing_verdict("fig5_pwlq"), res.why_missing("fig5_pwlq")
     smooth = [_smooth(res.get(k).metrics) for k in keys]  # type: ignore[union-attr]
     verdict = SUPPORTED if all(smooth) else CONTRADICTED if not any(smooth) else PARTLY
     return verdict, "; ".join(_launch_summary(res, k) for k in keys)
@@ -757,7 +763,7 @@ def _claim_fig6_earlier(res: _Results, extra: dict[str, Any]) -> tuple[str, str]
         lines.append(f"{a.run.controller}{' continuous' if a.run.continuous else ''}: lock-up {_t(la)} at mu 0.2, "
                      f"{_t(lb)} at mu 0.4; max |jerk| {_f(ja)} vs {_f(jb)} m/s^3")
     if not verdicts:
-        return NOT_RUN, "; ".join(lines)
+        return res.missing_verdict("fig5_pwlq", "fig6_pwlq"), "; ".join(lines)
     verdict = SUPPORTED if all(verdicts) else CONTRADICTED if not any(verdicts) else PARTLY
     return verdict, "; ".join(lines)
 
@@ -781,7 +787,7 @@ def _claim_fig6_attenuated(res: _Results, extra: dict[str, Any]) -> tuple[str, s
                      f"last 0.3 s; post-lock peak-to-peak {_f(m['post_lock_ts_p2p_Nm'])} Nm; "
                      f"RMS after lock-up + 0.2 s {_pct(rel)} of r")
     if not verdicts:
-        return NOT_RUN, "; ".join(lines)
+        return res.missing_verdict("fig6_pwlq", "fig6_pwlq_paper_ct"), "; ".join(lines)
     verdict = SUPPORTED if all(verdicts) else CONTRADICTED if not any(verdicts) else PARTLY
     return verdict, "; ".join(lines)
 
@@ -789,7 +795,7 @@ def _claim_fig6_attenuated(res: _Results, extra: dict[str, Any]) -> tuple[str, s
 def _claim_fig8_faster(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
     pi = res.get("fig8_pi")
     if pi is None:
-        return NOT_RUN, res.why_missing("fig8_pi")
+        return res.missing_verdict("fig8_pi"), res.why_missing("fig8_pi")
     lock = pi.metrics["lockup_time_s"]
     lines, verdicts = [f"PI lock-up {_t(lock)}"], []
     for key in ("fig5_pwlq", "fig5_pwlq_paper_ct"):
@@ -808,7 +814,7 @@ def _claim_fig8_faster(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
 def _claim_fig8_engine(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
     pi = res.get("fig8_pi")
     if pi is None:
-        return NOT_RUN, res.why_missing("fig8_pi")
+        return res.missing_verdict("fig8_pi"), res.why_missing("fig8_pi")
     start = DrivelineParams().initial_engine_speed / RPM
     lines, verdicts = [], []
     dip_pi = start - pi.metrics["min_engine_rpm"]
@@ -829,7 +835,7 @@ def _claim_fig8_engine(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
 def _claim_fig8_drop(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
     pi = res.get("fig8_pi")
     if pi is None:
-        return NOT_RUN, res.why_missing("fig8_pi")
+        return res.missing_verdict("fig8_pi"), res.why_missing("fig8_pi")
     trace = pi.trace
     assert trace is not None
     crossing, peak, after = _drop_after_launch_speed(trace)
@@ -855,7 +861,7 @@ def _claim_fig8_delay(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
     pi = res.get("fig8_pi")
     ours = res.get("fig5_pwlq")
     if pi is None or ours is None:
-        return NOT_RUN, res.why_missing("fig8_pi" if pi is None else "fig5_pwlq")
+        return res.missing_verdict("fig8_pi", "fig5_pwlq"), res.why_missing("fig8_pi" if pi is None else "fig5_pwlq")
     d_pi, d_ours = _delay(pi.trace), _delay(ours.trace)  # type: ignore[arg-type]
     text = (f"T_s reaches half the final reference later than r by {_f(d_pi)} s with PI, by {_f(d_ours)} s "
             f"with pwlq")
@@ -869,7 +875,8 @@ def _claim_fig8_delay(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
 def _claim_low_mu(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
     plain, integral = res.get("low_mu_pwlq"), res.get("low_mu_pwlq_integral")
     if plain is None or integral is None:
-        return NOT_RUN, res.why_missing("low_mu_pwlq" if plain is None else "low_mu_pwlq_integral")
+        return (res.missing_verdict("low_mu_pwlq", "low_mu_pwlq_integral"),
+                res.why_missing("low_mu_pwlq" if plain is None else "low_mu_pwlq_integral"))
     mp, mi = plain.metrics, integral.metrics
     slipping = mp["lockup_time_s"] is None
     locks = mi["lockup_time_s"] is not None
@@ -882,7 +889,7 @@ def _claim_low_mu(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
 def _claim_compute(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
     ours = res.get("fig5_pwlq")
     if ours is None:
-        return NOT_RUN, res.why_missing("fig5_pwlq")
+        return res.missing_verdict("fig5_pwlq"), res.why_missing("fig5_pwlq")
     m = ours.metrics
     lines = [f"pwlq per step: median {_f(m['compute_time_median_us'])} us, p99 {_f(m['compute_time_p99_us'])} us"]
     online = res.get("fig4_mpc_n2")
@@ -892,7 +899,7 @@ def _claim_compute(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
                      f"p99 {_f(mo['compute_time_p99_us'])} us")
     explicit = res.get("fig4_empc_n2")
     if explicit is None:
-        return NOT_AVAILABLE, res.why_missing("fig4_empc_n2") + "; " + "; ".join(lines)
+        return res.missing_verdict("fig4_empc_n2"), res.why_missing("fig4_empc_n2") + "; " + "; ".join(lines)
     me = explicit.metrics
     ratio = me["compute_time_median_us"] / m["compute_time_median_us"]
     lines.insert(1, f"explicit MPC N=2: median {_f(me['compute_time_median_us'])} us, "
@@ -928,7 +935,8 @@ def _claim_disturbance(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
         result = res.get(key)
         lines.append(f"{key}: {_flag_counts(result)}" if result is not None else res.why_missing(key))
     if not shares:
-        return NOT_AVAILABLE, f"mu {DISTURBANCE_MU:g}: " + "; ".join(lines)
+        verdict = res.missing_verdict(f"dist_empc_plus{step}", f"dist_empc_minus{step}")
+        return verdict, f"mu {DISTURBANCE_MU:g}: " + "; ".join(lines)
     verdict = SUPPORTED if min(shares) >= 0.05 else PARTLY if max(shares) > undisturbed else CONTRADICTED
     return verdict, f"mu {DISTURBANCE_MU:g}: " + "; ".join(lines)
 
@@ -981,7 +989,7 @@ def _claim_paper_continuous(res: _Results, extra: dict[str, Any]) -> tuple[str, 
                      f"lock-up {_t(lock)} of {result.run.duration:g} s at {_f(m['lockup_engine_rpm'])} rpm, "
                      f"min engine {_f(m['min_engine_rpm'])} rpm")
     if not verdicts:
-        return NOT_RUN, "; ".join(lines)
+        return res.missing_verdict("fig5_pwlq_paper_ct", "fig6_pwlq_paper_ct"), "; ".join(lines)
     lines.append(f"top of the engine torque map {map_top / RPM:.0f} rpm")
     verdict = SUPPORTED if all(verdicts) else PARTLY if any(partial) else CONTRADICTED
     return verdict, "; ".join(lines)
@@ -1065,11 +1073,12 @@ def _compact_png(path: Path) -> None:
 
 
 def write_figures(out: Path, plan: Mapping[str, list[Run]], results: Mapping[str, RunResult],
-                  selected: Sequence[str]) -> list[Path]:
-    """Launch figures and comparison overlays of the selected experiments; returns the paths written."""
+                  selected: Sequence[str]) -> dict[str, list[Path]]:
+    """Launch figures and comparison overlays of the selected experiments: ``experiment -> paths written``."""
     from .plots import comparison_figure, launch_figure
 
-    written: list[Path] = []
+    figures: dict[str, list[Path]] = {}
+    written: list[Path] = []  # the figures of the experiment being drawn (rebound per experiment)
 
     def single(key: str, title: str) -> None:
         result = results.get(key)
@@ -1095,6 +1104,7 @@ def write_figures(out: Path, plan: Mapping[str, list[Run]], results: Mapping[str
     for experiment in selected:
         if experiment == "stability":
             continue
+        written = figures.setdefault(experiment, [])
         runs = plan[experiment]
         if experiment == "fig4":
             for run in runs:
@@ -1125,7 +1135,7 @@ def write_figures(out: Path, plan: Mapping[str, list[Run]], results: Mapping[str
                     f"mu {DISTURBANCE_MU:g}, engine torque steps of +/-{step} Nm: launch MPC")
             overlay("disturbance_pwlq", [r.key for r in runs if r.controller == "pwlq"],
                     f"mu {DISTURBANCE_MU:g}, engine torque steps of +/-{step} Nm: pwlq")
-    return written
+    return figures
 
 
 # ---------------------------------------------------------------------------- report
@@ -1179,7 +1189,7 @@ def metrics_table(keys: Sequence[str], results: Mapping[str, RunResult]) -> str:
 
 
 def write_report(out: Path, *, plan: Mapping[str, list[Run]], results: Mapping[str, RunResult],
-                 evidence: Sequence[Evidence], figures: Sequence[Path], selected: Sequence[str],
+                 evidence: Sequence[Evidence], figures: Mapping[str, Sequence[Path]], selected: Sequence[str],
                  extra: Mapping[str, Any], quick: bool, started: datetime.datetime, wall_s: float) -> Path:
     """Write ``REPORT.md`` and ``metrics.json`` into ``out``; returns the report path."""
     root = Path(__file__).resolve().parent.parent
@@ -1205,6 +1215,10 @@ def write_report(out: Path, *, plan: Mapping[str, list[Run]], results: Mapping[s
         "",
         "Each verdict follows from the measured numbers by the rule given with it.",
         "",
+        "| claim | verdict |",
+        "|---|---|",
+        *(f"| {item.claim_id} | {item.verdict} |" for item in evidence),
+        "",
     ]
     for item in evidence:
         lines.append(f"- **[{item.claim_id}]** {item.claim}")
@@ -1220,13 +1234,12 @@ def write_report(out: Path, *, plan: Mapping[str, list[Run]], results: Mapping[s
             result = results[run.key]
             status = f"{result.wall_s:.1f} s wall" if result.ok else result.error
             figure = out / f"{run.key}.png"
-            shown = f", figure `{figure.name}`" if figure in figures else ""
+            shown = f", figure [{figure.name}]({figure.name})" if figure in figures.get(experiment, ()) else ""
             lines.append(f"- `{run.key}`: {run.label} - {run.describe()} ({status}){shown}")
-        overlays = [p.name for p in figures if p.stem.startswith(experiment.split("_")[0]) and
-                    p.stem not in {r.key for r in runs}]
-        if overlays:
-            lines.append(f"- overlays: {', '.join(f'`{name}`' for name in overlays)}")
+        overlays = [p.name for p in figures.get(experiment, ()) if p.stem not in {r.key for r in runs}]
         lines += ["", metrics_table([r.key for r in runs], results), ""]
+        lines += [f"![{name}]({name})" for name in overlays]
+        lines += [""] if overlays else []
     stability = extra.get("stability")
     if stability is not None:
         lines += ["### stability", "", "| loop | rate | spectral radius |", "|---|---:|---:|"]
@@ -1313,9 +1326,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         extra["stability"] = spectral_radii()
     evidence = evaluate_claims(results, extra)
     figures = write_figures(out, plan, results, selected)
+    count = sum(len(paths) for paths in figures.values())
     report = write_report(out, plan=plan, results=results, evidence=evidence, figures=figures, selected=selected,
                           extra=extra, quick=args.quick, started=started, wall_s=time.perf_counter() - clock)
     for item in evidence:
         print(f"paper: [{item.claim_id}] {item.verdict}")
-    print(f"paper: {len(figures)} figures and {report}")
+    print(f"paper: {count} figures and {report}")
     return 0

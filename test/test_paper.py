@@ -122,7 +122,7 @@ def test_report_has_metrics_tables_and_one_evidence_line_per_claim(quick_run: Pa
         assert len(index) == 1, claim_id
         verdict, evidence = lines[index[0] + 1], lines[index[0] + 2]
         assert re.match(r"\s+- verdict: \*\*(supported|contradicted|partly supported|"
-                        r"not available in this build|not run)\*\*", verdict), verdict
+                        r"not available in this build|not run|run failed)\*\*", verdict), verdict
         assert evidence.strip().startswith("- evidence: ") and re.search(r"\d", evidence), claim_id
     assert re.search(r"^- date: \d{4}-\d\d-\d\d \d\d:\d\d:\d\d UTC", report, re.MULTILINE)
     assert re.search(r"^- package: clutch_ros \S+, git ", report, re.MULTILINE)
@@ -174,7 +174,8 @@ def test_only_selects_experiments(tmp_path: Path) -> None:
     assert set(document["runs"]) == {r.key for r in plan_runs(quick=True)["fig8"]}
     assert {p.name for p in tmp_path.glob("*.png")} == {"fig8_pi.png", "fig8_comparison.png"}
     verdicts = {c["claim_id"]: c["verdict"] for c in document["claims"]}
-    assert verdicts["fig6-earlier"] == "not run" and verdicts["low-mu"] == "not run"
+    for claim_id in ("fig4-lockup", "fig4-horizon", "fig6-earlier", "low-mu", "disturbance"):
+        assert verdicts[claim_id] == "not run", claim_id
     assert verdicts["unstable-100hz"] != "not run"
 
 
