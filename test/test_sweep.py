@@ -179,3 +179,11 @@ def test_design_axis_sets_what_the_controller_sees() -> None:
     assert known["error"] == "" and nominal["error"] == ""
     # PWLQ's feedforward uses J_v: designing for the lighter car changes the launch
     assert known["ts_tracking_rms_Nm"] != nominal["ts_tracking_rms_Nm"]
+
+
+@pytest.mark.parametrize("pedal", [0.2, 0.9])
+def test_pedal_axis_sets_the_launch_speed_the_pi_locks_at(pedal: float) -> None:
+    # the launch speed is linear in the pedal, 1500 to 2000 rpm; the PI locks when w_c reaches it
+    row = run_launch({"pedal": pedal, "engine_rpm": 1500.0 + 500.0 * pedal, "controller": "pi"}, 3.0)
+    assert row["error"] == ""
+    np.testing.assert_allclose(row["lockup_engine_rpm"], 1500.0 + 500.0 * pedal, atol=10.0)
