@@ -300,7 +300,10 @@ def run_study(study: Study, *, jobs: int | None = None, chunk_size: int | None =
               progress: bool = True) -> list[dict[str, Any]]:
     """Run every launch of ``study`` on ``jobs`` processes (all cores by default), in chunks.
 
-    Rows come back in the order of :func:`launch_points`.
+    Rows come back in the order of :func:`launch_points`. The worker processes
+    are fresh interpreters (``spawn``) with one BLAS thread each, so a script
+    that calls this with ``jobs > 1`` must guard its top level with
+    ``if __name__ == "__main__":``.
     """
     points = list(launch_points(study))
     jobs = jobs or os.cpu_count() or 1
