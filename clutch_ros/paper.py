@@ -91,6 +91,8 @@ DISTURBANCE_TORQUE = 10.0
 DISTURBANCE_START = 0.2
 """Start of the engine torque steps (s after the launch start)."""
 ZOH_RATES_HZ: tuple[int, ...] = (100, 200, 1000, 10000)
+CONTINUOUS_STEP = 1e-4
+"""RK4 step of :func:`continuous_reference` (s)."""
 COMFORT_JERK = 10.0
 """Usual comfort bound on the vehicle jerk (m/s^3, SPEC section 6)."""
 
@@ -133,7 +135,8 @@ class Run:
         return StepDisturbance(start=DISTURBANCE_START, engine_torque=self.engine_step)
 
     def describe(self) -> str:
-        path = "continuous-time reference, RK4 at 10 kHz" if self.continuous else "simulate(), 100 Hz loop"
+        rate = 1.0 / (CONTINUOUS_STEP if self.continuous else self.plant.sample_time)
+        path = f"continuous-time reference, RK4 at {rate:g} Hz" if self.continuous else f"simulate(), {rate:g} Hz loop"
         parts = [f"`{self.controller}`", f"{self.plant_model} plant", f"mu {self.mu:g}", f"{self.duration:g} s", path]
         parts += [f"{name} {value}" for name, value in self.options if name != "partition_file"]
         if self.engine_step:
@@ -232,7 +235,7 @@ def plan_runs(*, quick: bool) -> dict[str, list[Run]]:
 
 def continuous_reference(*, controller: str = "pwlq_paper", plant: DrivelineParams, duration: float,
                          reference: ReferenceParams | None = None, controller_params: ControllerParams | None = None,
-                         step: float = 1e-4) -> RunTrace:
+                         step: float = CONTINUOUS_STEP) -> RunTrace:
     """The closed loop with the control law acting continuously: no sampling, no hold.
 
     The reduced driveline of :func:`clutch_ros.driveline_reduced.reduced_mechanics`
@@ -959,7 +962,8 @@ def _claim_unstable(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
     if sampled is not None:
         share = _demand_at_limits(sampled.trace, DrivelineParams())  # type: ignore[arg-type]
         lines.append(f"paper gains in the 100 Hz loop: clutch demand at 0 or T_c,max in {_f(100 * share, 3)} % of the "
-                     f"samples after 0.1 s, max |jerk| {_f(sampled.metrics['max_abs_jerk_mps3'])} m/s^3")
+                     f"samples after 0.1 s, max |jerk| {_f(sampled.metrics['max_abs_jerk_mps3'])} m/s^3, T_s tracking "
+                     f"RMS {_f(sampled.metrics['ts_tracking_rms_Nm'])} Nm")
     unstable = radii["paper_slip_radius"].get(100, 0.0) > 1.0
     return (SUPPORTED if unstable else CONTRADICTED), "; ".join(lines)
 
@@ -1193,6 +1197,8 @@ def write_report(out: Path, *, plan: Mapping[str, list[Run]], results: Mapping[s
                  extra: Mapping[str, Any], quick: bool, started: datetime.datetime, wall_s: float) -> Path:
     """Write ``REPORT.md`` and ``metrics.json`` into ``out``; returns the report path."""
     root = Path(__file__).resolve().parent.parent
+    p = DrivelineParams()
+    loop_hz = 1.0 / p.sample_time
     lines = [
         "# The paper's experiments, rerun on clutch_ros",
         "",
@@ -1204,12 +1210,14 @@ def write_report(out: Path, *, plan: Mapping[str, list[Run]], results: Mapping[s
         f"- package: clutch_ros {__version__}, git {_git_revision(root)}",
         f"- experiments: {', '.join(selected)}" + (" (quick: shortened runs)" if quick else ""),
         "",
-        "The 100 Hz runs are headless (`clutch_ros.sim.simulate`): the same plant, reference, supervisor and "
-        "controller objects as the ROS nodes, in the loop order of a lock-step run, whose traces equal these to "
-        "1e-9. The plant is the reduced driveline with the clutch actuator (20 ms lag, 780 Nm/s) and the engine "
-        "lag; the controller sees the nominal friction coefficient 0.2 whatever the plant's is. The continuous-time "
-        "reference runs the published PWLQ gains without sampling (RK4 at 10 kHz, the law evaluated inside every "
-        "stage, ideal clutch actuator): the paper's own setting.",
+        f"The {loop_hz:g} Hz runs are headless (`clutch_ros.sim.simulate`): the same plant, reference, supervisor "
+        "and controller objects as the ROS nodes, in the loop order of a lock-step run, whose traces equal these "
+        "to 1e-9 (test/test_end_to_end.py). The plant is the reduced driveline (the extended one where a run says "
+        f"so) with the clutch actuator ({p.clutch_actuator_tau * 1e3:g} ms lag, {p.clutch_rate_max:g} Nm/s) and the "
+        f"engine lag ({p.engine_tau:g} s); the controller sees the nominal friction coefficient "
+        f"{p.clutch_mu_nominal:g} whatever the plant's is. The continuous-time reference runs the published PWLQ "
+        f"gains without sampling (RK4 at {1.0 / CONTINUOUS_STEP:g} Hz, the law evaluated inside every stage, ideal "
+        "clutch actuator): the paper's own setting.",
         "",
         "## Claims",
         "",
