@@ -29,7 +29,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", required=True, help="partition file to write (.npz)")
     parser.add_argument("--horizon", type=int, default=None, help="override the horizon N of the config")
     parser.add_argument("--cost", choices=("inf", "quadratic"), default=None, help="override the stage cost")
-    parser.add_argument("--samples", type=int, default=2000, help="random points per completion round of each sequence")
+    parser.add_argument("--samples", type=int, default=20000, help="random points per completion round of each sequence")
     parser.add_argument("--seed", type=int, default=0, help="seed of the completion sampling")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.add_argument("--json", action="store_true", help="print the build summary as JSON")

@@ -26,7 +26,7 @@ def _progress(enabled: bool, total: int, desc: str):  # type: ignore[no-untyped-
 
 
 def build_partition(plant: DrivelineParams, config: EmpcConfig, *, progress: bool = True,
-                    samples: int = 2000, rounds: int = 6, seed: int = 0,
+                    samples: int = 20000, rounds: int = 8, seed: int = 0,
                     log: Callable[[str], None] | None = None) -> Partition:
     """Solve the launch MPC of ``config`` for ``plant`` explicitly.
 
@@ -69,6 +69,7 @@ def build_partition(plant: DrivelineParams, config: EmpcConfig, *, progress: boo
         "cost": config.cost,
         "sequences": per_sequence,
         "build_seconds": round(seconds, 3),
+        "completion_samples": samples,
         "region_seconds": round(region_seconds, 3),
         "build_load_average": [round(x, 2) for x in load_before],
         "build_host_cpus": os.cpu_count(),

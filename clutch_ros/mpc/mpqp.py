@@ -42,6 +42,8 @@ _LAMBDA_TOL = 1e-9
 _RADIUS_MIN = 1e-6
 _FACET_MIN = 1e-7
 _STEP = 1e-5
+_JITTER = 1e-4
+_RETRIES = 2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -50,7 +52,9 @@ class CriticalRegion:
 
     ``Z th + z0`` is the optimiser; ``1/2 th' Cq th + c th + c0`` the sequence cost;
     ``center`` and ``radius`` the Chebyshev ball; ``lower``/``upper`` the bounding box;
-    ``points`` the centre and the relative Chebyshev centres of the facets (points of the closed region).
+    ``points`` the centre and the relative Chebyshev centres of the facets (points of the closed region;
+    ``points[1 + k]`` lies on row ``k``); ``crossable[k]`` whether row ``k`` borders another region
+    rather than the parameter box or the mode of step 0.
     """
 
     sequence: int
@@ -67,6 +71,7 @@ class CriticalRegion:
     lower: NDArray[np.float64]
     upper: NDArray[np.float64]
     points: NDArray[np.float64]
+    crossable: NDArray[np.bool_]
 
 
 def _lp(cost: NDArray[np.float64], A: NDArray[np.float64], upper: NDArray[np.float64],
@@ -150,6 +155,7 @@ class _SequenceExplorer:
         self.fixed_b = np.concatenate([box_b, prog.t / Tn])
         self.lower = np.full(prog.G.shape[0], -_INF)
         self.seen: set[tuple[int, ...]] = set()
+        self.rng = np.random.default_rng(index)
         self.regions: list[CriticalRegion] = []
 
     def admits(self, th: NDArray[np.float64]) -> bool:
@@ -210,7 +216,7 @@ class _SequenceExplorer:
         if radius < _RADIUS_MIN:
             return None, []
         # Facets: one relative Chebyshev LP per row; rows without a facet are redundant.
-        keep, steps, facet_points = [], [], [center]
+        keep, steps, facet_points, crossable = [], [], [center], []
         slack = b - A @ center
         for j in range(A.shape[0]):
             if slack[j] > 2.0 * 1.0 + 1e-9 and j >= n_cross:
@@ -220,6 +226,7 @@ class _SequenceExplorer:
                 continue
             keep.append(j)
             facet_points.append(fc)
+            crossable.append(j < n_cross)
             if j < n_cross:
                 steps.append(fc + _STEP * A[j])
         A, b = A[keep], b[keep]
@@ -235,40 +242,71 @@ class _SequenceExplorer:
         del nz
         return CriticalRegion(sequence=self.index, active=active, A=A, b=b, Z=Z, z0=z0, Cq=Cth, c=cth, c0=c0,
                               center=center, radius=radius, lower=lower, upper=upper,
-                              points=np.array(facet_points)), steps
+                              points=np.array(facet_points), crossable=np.array(crossable, dtype=bool)), steps
+
+    def probe(self, region: CriticalRegion, rng: np.random.Generator, per_facet: int) -> list[NDArray[np.float64]]:
+        """Points just across each crossable facet, near extreme points of the facet.
+
+        A facet can border several regions; stepping across its centre finds
+        only one of them. These extra steps start a quarter of the way from an
+        extreme point of the facet (an LP in a random direction) to its centre.
+        """
+        seeds = []
+        for k in np.flatnonzero(region.crossable).tolist():
+            a, beta, fc = region.A[k], float(region.b[k]), region.points[1 + k]
+            for _ in range(per_facet):
+                d = rng.normal(size=a.shape[0])
+                d -= (d @ a) * a
+                x = _lp(-d, region.A, region.b, (a, beta))
+                if x is not None:
+                    seeds.append(x + 0.25 * (fc - x) + _STEP * a)
+        return seeds
 
     def explore(self, seeds: list[NDArray[np.float64]], tick: Callable[[int], None] | None = None) -> int:
-        """Explore from ``seeds``; return the number of new regions."""
-        stack = list(seeds)
+        """Explore from ``seeds``; return the number of new regions.
+
+        A point whose optimal active set gives no full-dimensional region (it sits
+        on a lower-dimensional, degenerate piece) is retried from a few nearby points.
+        """
+        stack: list[tuple[NDArray[np.float64], int]] = [(th, _RETRIES) for th in seeds]
         found = 0
         while stack:
-            th = stack.pop()
+            th, tries = stack.pop()
             if not self.admits(th):
                 continue
             active = self.active_set(th)
             if active is None or active in self.seen:
                 continue
-            self.seen.add(active)
             region, steps = self.region(active)
             if region is None:
+                if tries > 0:
+                    for _ in range(3):
+                        d = self.rng.normal(size=th.shape[0])
+                        stack.append((th + _JITTER * d / np.linalg.norm(d), tries - 1))
+                else:
+                    self.seen.add(active)
                 continue
+            self.seen.add(active)
             self.regions.append(region)
             found += 1
             if tick is not None:
                 tick(1)
-            stack.extend(steps)
+            stack.extend((p, _RETRIES) for p in steps)
         return found
 
 
-def explore_sequence(prog: SequenceProgram, index: int, *, samples: int = 2000, rounds: int = 6,
-                     seed: int = 0, tick: Callable[[int], None] | None = None) -> list[CriticalRegion]:
+def explore_sequence(prog: SequenceProgram, index: int, *, samples: int = 20000, rounds: int = 8,
+                     per_facet: int = 1, seed: int = 0, tick: Callable[[int], None] | None = None) -> list[CriticalRegion]:
     """All critical regions of ``prog`` (sequence number ``index``) over the normalised box.
 
     ``samples`` random points per completion round (at most ``rounds`` rounds,
     stopping at the first that finds no new active set) seed the exploration.
+    Every region found is then probed across each facet from ``per_facet``
+    further points (:meth:`_SequenceExplorer.probe`), until no probe finds a new one.
     """
     rng = np.random.default_rng(seed + 7919 * index)
     ex = _SequenceExplorer(prog, index)
+    probed = 0
     for _ in range(rounds):
         points = [th for th in rng.uniform(-1.0, 1.0, (samples, NTHETA)) if ex.admits(th)]
         new_seeds = []
@@ -276,7 +314,12 @@ def explore_sequence(prog: SequenceProgram, index: int, *, samples: int = 2000, 
             active = ex.active_set(th)
             if active is not None and active not in ex.seen:
                 new_seeds.append(th)
-        if not new_seeds:
-            break
+        before = len(ex.regions)
         ex.explore(new_seeds, tick)
+        while probed < len(ex.regions):
+            seeds = [p for region in ex.regions[probed:] for p in ex.probe(region, rng, per_facet)]
+            probed = len(ex.regions)
+            ex.explore(seeds, tick)
+        if len(ex.regions) == before:
+            break
     return ex.regions

@@ -1,0 +1,197 @@
+"""Benchmark of the explicit launch MPC: build, point location, and the online solves it replaces.
+
+For every horizon it reports the build (time, regions, distinct first-move
+laws, mode sequences) and, at the same parameter points, the time of
+
+* the explicit lookup (:class:`~clutch_ros.mpc.locate.ValueLocator`, first move included),
+* the online solve with DAQP called directly (the regularised QP, every admissible sequence),
+* the online solve with HiGHS called directly (the plain LP, every admissible sequence),
+* the same LPs through cvxpy (parameters, default solver), on a subset of the points,
+
+and the ratios of their medians. A horizon is built in this run unless
+``--partition N=FILE`` names a partition built earlier by ``clutch_ros build-empc``;
+its build figures then come from that file's header, which records when, how
+long and under what load it was built.
+
+Run: ``python bench/empc.py [--horizons 2 3 4] [--partition 3=bags/empc_n3.npz] [--out bench/results/empc.json]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from clutch_ros.control.empc import design_config, launch
+from clutch_ros.mpc.build import build_partition
+from clutch_ros.mpc.locate import ValueLocator
+from clutch_ros.mpc.online import OnlineSolver, pick_cheapest
+from clutch_ros.mpc.partition import SOLVER_VERSION, Partition, load_partition, save_partition
+from clutch_ros.mpc.problem import MpcProblem
+from clutch_ros.params import DrivelineParams
+
+
+def parameter_points(problem: MpcProblem, count: int, seed: int) -> np.ndarray:
+    """Half uniform over the parameter box, half from online-MPC launches (mu 0.1-0.3, +/-10 Nm, 2 s each)."""
+    cfg = problem.config
+    rng = np.random.default_rng(seed)
+    box = rng.uniform(cfg.parameter_min, cfg.parameter_max, (count - count // 2, 7))
+    rows = []
+    i = problem.plant.gear_ratio
+    for mu, d in ((0.1, 0.0), (0.15, 10.0), (0.2, 0.0), (0.25, -10.0), (0.3, 10.0), (0.3, -10.0)):
+        tr = launch("mpc", clutch_mu=mu, engine_disturbance=d, duration=2.0, options={"horizon": cfg.horizon})
+        rows.append(np.column_stack([tr.engine_speed, tr.engine_speed - tr.clutch_speed,
+                                     tr.clutch_speed / i - tr.wheel_speed, tr.shaft_torque,
+                                     np.r_[0.0, tr.clutch_demand[:-1]], np.r_[0.0, tr.engine_request[:-1]],
+                                     tr.reference])[1:])
+    traj = np.vstack(rows)
+    traj = traj[rng.choice(len(traj), count // 2, replace=False)]
+    return np.vstack([box, np.clip(traj, cfg.parameter_min, cfg.parameter_max)])
+
+
+def timed(fn, points: np.ndarray, repeat: int = 1) -> np.ndarray:  # type: ignore[no-untyped-def]
+    """Per-call wall times (us) of ``fn(theta)`` over ``points`` (best of ``repeat`` passes per point)."""
+    clock = time.perf_counter_ns
+    best = np.full(len(points), np.inf)
+    for _ in range(repeat):
+        for k, theta in enumerate(points):
+            t0 = clock()
+            fn(theta)
+            best[k] = min(best[k], (clock() - t0) * 1e-3)
+    return best
+
+
+def stats(us: np.ndarray) -> dict[str, float]:
+    return {"median_us": round(float(np.median(us)), 2), "p99_us": round(float(np.percentile(us, 99)), 2),
+            "mean_us": round(float(np.mean(us)), 2), "calls": int(len(us))}
+
+
+class CvxpyLp:
+    """The plain LP of every sequence as a parametric cvxpy problem (solver: cvxpy's default for LPs)."""
+
+    def __init__(self, problem: MpcProblem) -> None:
+        import cvxpy as cp
+
+        self.problem = problem
+        self.items = []
+        for prog in problem.sequences:
+            z = cp.Variable(prog.nz)
+            th = cp.Parameter(7)
+            objective = cp.Minimize(prog.cost_linear[:prog.nz] @ z)
+            lp = cp.Problem(objective, [prog.G @ z <= prog.w + prog.S @ th])
+            self.items.append((prog, th, lp, z))
+
+    def solve(self, theta: np.ndarray) -> float:
+        th_n = self.problem.normalize(theta)
+        costs = np.full(len(self.items), np.inf)
+        for k, (prog, th, lp, _) in enumerate(self.items):
+            if prog.admits(th_n, 1e-12):
+                th.value = th_n
+                lp.solve()
+                if lp.status == "optimal":
+                    costs[k] = lp.value
+        return float(costs[pick_cheapest(costs)])
+
+
+def bench_horizon(horizon: int, partition_file: str | None, points_count: int, cvxpy_count: int,
+                  seed: int, save_dir: Path | None) -> dict[str, object]:
+    plant = DrivelineParams()
+    config = design_config(horizon=horizon)
+    problem = MpcProblem(plant, config)
+    identity = problem.identity(SOLVER_VERSION)
+    if partition_file:
+        partition: Partition = load_partition(partition_file, expected_digest=str(identity["digest"]),
+                                              expected_header=identity)
+        built_here = False
+    else:
+        partition = build_partition(plant, config, progress=False)
+        built_here = True
+        if save_dir is not None:
+            save_partition(save_dir / f"empc_n{horizon}.npz", partition)
+    h = partition.header
+    locator = ValueLocator(partition)
+    points = parameter_points(problem, points_count, seed)
+    daqp, highs = OnlineSolver(problem, backend="daqp"), OnlineSolver(problem, backend="highs")
+    moves = [locator.first_move(theta)[0] for theta in points]
+    misses = sum(u is None for u in moves)
+    worst = max((float(np.max(np.abs(u - daqp.solve(t).u))) for u, t in zip(moves, points) if u is not None),
+                default=float("nan"))
+    lookup = timed(locator.first_move, points, repeat=3)
+    online_daqp = timed(daqp.solve, points, repeat=3)
+    online_highs = timed(highs.solve, points)
+    result: dict[str, object] = {
+        "horizon": horizon,
+        "build": {
+            "seconds": h["build_seconds"], "regions": h["regions"], "distinct_first_move_laws": h["distinct_laws"],
+            "mode_sequences": h["mode_sequences"], "halfspaces": h["halfspaces"],
+            "load_average_at_build_start": h["build_load_average"], "built_in_this_run": built_here,
+            "built_at_unix": h["built_at_unix"],
+        },
+        "value_pieces": locator.npieces,
+        "points": int(len(points)),
+        "points_outside_every_region": int(misses),
+        "max_abs_u_difference_explicit_vs_daqp_Nm": worst,
+        "lookup": stats(lookup),
+        "online_daqp_direct": stats(online_daqp),
+        "online_highs_direct": stats(online_highs),
+    }
+    ratios = {"daqp_over_lookup": float(np.median(online_daqp) / np.median(lookup)),
+              "highs_over_lookup": float(np.median(online_highs) / np.median(lookup))}
+    if cvxpy_count > 0:
+        cv = CvxpyLp(problem)
+        sub = points[:: max(1, len(points) // cvxpy_count)][:cvxpy_count]
+        cv.solve(sub[0])            # compile once, outside the timing
+        cvx = timed(cv.solve, sub)
+        result["online_cvxpy"] = stats(cvx)
+        ratios["cvxpy_over_lookup"] = float(np.median(cvx) / np.median(lookup))
+    result["ratios_of_medians"] = {k: round(v, 1) for k, v in ratios.items()}
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--horizons", type=int, nargs="+", default=[2, 3, 4])
+    parser.add_argument("--partition", action="append", default=[], metavar="N=FILE",
+                        help="use a partition built earlier for horizon N")
+    parser.add_argument("--points", type=int, default=2000)
+    parser.add_argument("--cvxpy-points", type=int, default=200)
+    parser.add_argument("--seed", type=int, default=7)
+    parser.add_argument("--save-dir", default="", help="keep partitions built in this run here")
+    parser.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "empc.json"))
+    args = parser.parse_args(argv)
+    files = {}
+    for item in args.partition:
+        n, _, path = item.partition("=")
+        files[int(n)] = path
+    save_dir = Path(args.save_dir) if args.save_dir else None
+    if save_dir is not None:
+        save_dir.mkdir(parents=True, exist_ok=True)
+    started = time.time()
+    report: dict[str, object] = {
+        "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "platform": platform.platform(),
+                    "load_average_at_start": [round(x, 2) for x in os.getloadavg()]},
+        "started_unix": int(started),
+        "horizons": [],
+    }
+    for n in args.horizons:
+        print(f"horizon {n} ...", file=sys.stderr, flush=True)
+        entry = bench_horizon(n, files.get(n), args.points, args.cvxpy_points, args.seed, save_dir)
+        report["horizons"].append(entry)  # type: ignore[union-attr]
+        print(json.dumps(entry, indent=2), file=sys.stderr, flush=True)
+    report["machine"]["load_average_at_end"] = [round(x, 2) for x in os.getloadavg()]  # type: ignore[index]
+    report["wall_seconds"] = round(time.time() - started, 1)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=2) + "\n")
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
