@@ -1,0 +1,65 @@
+"""Offline build: the quadratic-cost option with its search tree, and the build-empc command."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from clutch_ros.control.empc import ExplicitMpcController, OnlineMpcController
+from clutch_ros.control.empc_build import main
+from clutch_ros.mpc.build import build_partition
+from clutch_ros.mpc.locate import PointLocator
+from clutch_ros.mpc.online import OnlineSolver
+from clutch_ros.mpc.partition import load_partition
+from clutch_ros.mpc.problem import EmpcConfig, MpcProblem
+from clutch_ros.params import DrivelineParams
+from clutch_ros.signals import Measurement, ReferenceSample
+
+
+def test_quadratic_cost_partition_matches_online() -> None:
+    config = EmpcConfig(horizon=1, cost="quadratic")
+    partition = build_partition(DrivelineParams(), config, progress=False, samples=3000)
+    assert partition.cost_quadratic is not None and partition.tree is not None
+    locator = PointLocator(partition)
+    online = OnlineSolver(MpcProblem(DrivelineParams(), config))
+    for th in np.random.default_rng(8).uniform(-1, 1, (400, 7)):
+        u, loc = locator.first_move(th)
+        assert u is not None
+        np.testing.assert_allclose(u, online.solve_normalised(th).u, atol=1e-6 * 195.0)
+
+
+def test_build_command_writes_a_partition_the_controller_accepts(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "n1.npz"
+    assert main(["--horizon", "1", "--out", str(out), "--samples", "500", "--quiet", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["horizon"] == 1 and summary["regions"] > 0 and summary["mode_sequences"] == 2
+    assert load_partition(out).nregions == summary["regions"]
+    ctrl = ExplicitMpcController(DrivelineParams(), partition_file=str(out), horizon=1)
+    y = Measurement(stamp_ns=0, engine_speed=200.0, clutch_speed=20.0, wheel_speed=1.4, engine_torque=40.0,
+                    clutch_torque=20.0, shaft_torque=250.0)
+    ref = ReferenceSample(stamp_ns=0, r=300.0)
+    explicit = ctrl.step(y, ref)
+    online = OnlineMpcController(DrivelineParams(), horizon=1).step(y, ref)
+    assert not explicit.fallback and explicit.region >= 0
+    assert explicit.command.clutch_torque == pytest.approx(online.command.clutch_torque, abs=1e-6)
+    assert explicit.command.engine_torque == pytest.approx(online.command.engine_torque, abs=1e-5)
+
+
+def test_build_command_refuses_a_bad_config(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("/**:\n  ros__parameters:\n    horizon: 0\n")
+    assert main(["--config", str(bad), "--out", str(tmp_path / "x.npz"), "--quiet"]) == 2
+    assert "horizon" in capsys.readouterr().err
+
+
+def test_outside_the_box_the_fallback_acts_and_is_counted() -> None:
+    ctrl = ExplicitMpcController(DrivelineParams())
+    y = Measurement(stamp_ns=0, engine_speed=900.0, clutch_speed=0.0, wheel_speed=0.0, engine_torque=50.0,
+                    clutch_torque=10.0, shaft_torque=0.0)
+    out = ctrl.step(y, ReferenceSample(stamp_ns=0, r=100.0))
+    assert out.fallback and out.region == -1 and ctrl.fallback_steps == 1
+    cfg = ctrl.config
+    assert 10.0 + cfg.step_min[0] - 1e-9 <= out.command.clutch_torque <= 10.0 + cfg.step_max[0] + 1e-9
