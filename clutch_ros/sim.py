@@ -31,6 +31,7 @@ import dataclasses
 import json
 import sys
 import time as _time
+from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -38,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from . import __version__
-from .control.base import make_controller, strategy_names
+from .control.base import Controller, make_controller, strategy_names
 from .control.supervisor import ControllerParams, Supervisor
 from .driveline import Driveline
 from .params import RPM, DrivelineParams, ParameterError, load_ros_params_file
@@ -114,7 +115,8 @@ _COLUMNS = ("", "engine_speed", "clutch_speed", "wheel_speed", "engine_torque", 
 def simulate(*, controller: str, plant: DrivelineParams, reference: ReferenceParams | None = None,
              controller_params: ControllerParams | None = None, duration: float = 3.0,
              disturbance: Disturbance | None = None, design: DrivelineParams | None = None,
-             options: dict[str, Any] | None = None, pedal: float | None = None) -> RunTrace:
+             options: dict[str, Any] | None = None, pedal: float | None = None,
+             reuse: bool = False) -> RunTrace:
     """One closed-loop launch, headless, in the loop order of the lock-step nodes.
 
     Parameters
@@ -140,6 +142,11 @@ def simulate(*, controller: str, plant: DrivelineParams, reference: ReferencePar
     pedal : float, optional
         Accelerator pedal held for the whole launch, as if published on
         ``/driver/pedal`` before the start; ``None`` uses the reference's own.
+    reuse : bool
+        Take the controller from a per-process cache of built controllers
+        (keyed by strategy, design parameters and options) instead of building
+        it again; the supervisor resets it before the launch. For sweeps: an
+        explicit MPC partition takes a third of a second to load.
 
     Returns
     -------
@@ -158,7 +165,11 @@ def simulate(*, controller: str, plant: DrivelineParams, reference: ReferencePar
     driveline = Driveline(plant)
     generator = ReferenceGenerator(reference, design)
     generator.reset()
-    law = make_controller(controller, design, controller_options(controller, controller_params, options))
+    constructor_options = controller_options(controller, controller_params, options)
+    if reuse:
+        law = _cached_controller(controller, design, constructor_options)
+    else:
+        law = make_controller(controller, design, constructor_options)
     supervisor = Supervisor(law, design, controller_params)
 
     records: list[tuple[Any, ...]] = []
@@ -198,6 +209,23 @@ def simulate(*, controller: str, plant: DrivelineParams, reference: ReferencePar
         "pedal": pedal, "disturbance": repr(disturbance) if disturbance is not None else None,
     }
     return RunTrace.from_columns(columns, metadata=metadata, lock_band=controller_params.lock_band)
+
+
+_CONTROLLER_CACHE: OrderedDict[tuple[Any, ...], Controller] = OrderedDict()
+_CONTROLLER_CACHE_SIZE = 16
+
+
+def _cached_controller(name: str, design: DrivelineParams, options: dict[str, Any]) -> Controller:
+    """A controller built once per (strategy, design, options) in this process, least recently used dropped."""
+    key = (name, design, tuple(sorted((k, repr(v)) for k, v in options.items())))
+    law = _CONTROLLER_CACHE.get(key)
+    if law is None:
+        law = make_controller(name, design, options)
+        _CONTROLLER_CACHE[key] = law
+        while len(_CONTROLLER_CACHE) > _CONTROLLER_CACHE_SIZE:
+            _CONTROLLER_CACHE.popitem(last=False)
+    _CONTROLLER_CACHE.move_to_end(key)
+    return law
 
 
 def _values(params: Any) -> dict[str, Any]:

@@ -280,7 +280,7 @@ def run_launch(point: Mapping[str, Any], duration: float) -> dict[str, Any]:
         settings = ControllerParams.from_mapping(groups["controller"])
         reference = ReferenceParams.from_mapping(groups["reference"])
         trace = simulate(controller=settings.strategy, plant=plant, reference=reference,
-                         controller_params=settings, duration=duration, design=design, pedal=pedal)
+                         controller_params=settings, duration=duration, design=design, pedal=pedal, reuse=True)
         row.update(launch_metrics(trace))
         row["error"] = ""
     except Exception as exc:  # one failed launch is a row of the study, not the end of it

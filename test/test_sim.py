@@ -181,3 +181,20 @@ def test_command_line_writes_the_figure_and_the_trace(tmp_path: Path, capsys: py
     frame = pandas.read_csv(table, index_col="time")
     assert len(frame) == 101 and "clutch_demand" in frame
     assert "lockup_time_s" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("controller, tolerance", [
+    ("pi", 0.0), ("pwlq", 0.0), ("pwlq_integral", 0.0), ("pwlq_paper", 0.0), ("empc", 0.0),
+    ("mpc", 1e-12),  # the online solver keeps its warm start across reset(): commands differ by ~1e-22 Nm
+])
+def test_a_reused_controller_gives_the_launch_of_a_fresh_one(controller: str, tolerance: float) -> None:
+    # reset() must forget everything: a cached controller that ran another launch first gives the same launch
+    try:
+        fresh = simulate(controller=controller, plant=PLANT, duration=1.5)
+    except Exception as exc:  # a strategy whose data files are not in this build
+        pytest.skip(f"{controller} cannot be built here: {type(exc).__name__}")
+    simulate(controller=controller, plant=DrivelineParams(clutch_mu=0.15), duration=1.5, reuse=True)
+    reused = simulate(controller=controller, plant=PLANT, duration=1.5, reuse=True)
+    for name in ("clutch_demand", "engine_request", "engine_speed", "shaft_torque"):
+        np.testing.assert_allclose(getattr(reused, name), getattr(fresh, name), rtol=0.0, atol=tolerance,
+                                   err_msg=name)
