@@ -143,10 +143,11 @@ def simulate(*, controller: str, plant: DrivelineParams, reference: ReferencePar
         Accelerator pedal held for the whole launch, as if published on
         ``/driver/pedal`` before the start; ``None`` uses the reference's own.
     reuse : bool
-        Take the controller from a per-process cache of built controllers
-        (keyed by strategy, design parameters and options) instead of building
-        it again; the supervisor resets it before the launch. For sweeps: an
-        explicit MPC partition takes a third of a second to load.
+        Take the controller and the plant from per-process caches of built
+        objects (keyed by strategy, design parameters and options, and by the
+        plant parameters) instead of building them again; both are reset
+        before the launch. For sweeps: an explicit MPC partition takes a third
+        of a second to load, the plant's mode maps about a millisecond.
 
     Returns
     -------
@@ -162,7 +163,7 @@ def simulate(*, controller: str, plant: DrivelineParams, reference: ReferencePar
     design = design or design_parameters(plant)
     steps = int(round(duration / plant.sample_time))
 
-    driveline = Driveline(plant)
+    driveline = _cached_driveline(plant) if reuse else Driveline(plant)
     generator = ReferenceGenerator(reference, design)
     generator.reset()
     constructor_options = controller_options(controller, controller_params, options)
@@ -226,6 +227,20 @@ def _cached_controller(name: str, design: DrivelineParams, options: dict[str, An
             _CONTROLLER_CACHE.popitem(last=False)
     _CONTROLLER_CACHE.move_to_end(key)
     return law
+
+
+_DRIVELINE_CACHE: OrderedDict[DrivelineParams, Driveline] = OrderedDict()
+
+
+def _cached_driveline(plant: DrivelineParams) -> Driveline:
+    """A plant built once per parameter set in this process (``simulate`` resets it), a few kept."""
+    driveline = _DRIVELINE_CACHE.get(plant)
+    if driveline is None:
+        driveline = _DRIVELINE_CACHE[plant] = Driveline(plant)
+        while len(_DRIVELINE_CACHE) > 4:
+            _DRIVELINE_CACHE.popitem(last=False)
+    _DRIVELINE_CACHE.move_to_end(plant)
+    return driveline
 
 
 def _values(params: Any) -> dict[str, Any]:

@@ -188,12 +188,14 @@ def test_command_line_writes_the_figure_and_the_trace(tmp_path: Path, capsys: py
     ("mpc", 1e-12),  # the online solver keeps its warm start across reset(): commands differ by ~1e-22 Nm
 ])
 def test_a_reused_controller_gives_the_launch_of_a_fresh_one(controller: str, tolerance: float) -> None:
-    # reset() must forget everything: a cached controller that ran another launch first gives the same launch
+    # reset() must forget everything: a cached controller and plant that ran another launch first give the
+    # same launch (the plant cache is keyed by its parameters: the same plant after a run with another controller)
     try:
         fresh = simulate(controller=controller, plant=PLANT, duration=1.5)
     except Exception as exc:  # a strategy whose data files are not in this build
         pytest.skip(f"{controller} cannot be built here: {type(exc).__name__}")
     simulate(controller=controller, plant=DrivelineParams(clutch_mu=0.15), duration=1.5, reuse=True)
+    simulate(controller="pi" if controller != "pi" else "pwlq", plant=PLANT, duration=1.0, reuse=True)
     reused = simulate(controller=controller, plant=PLANT, duration=1.5, reuse=True)
     for name in ("clutch_demand", "engine_request", "engine_speed", "shaft_torque"):
         np.testing.assert_allclose(getattr(reused, name), getattr(fresh, name), rtol=0.0, atol=tolerance,
