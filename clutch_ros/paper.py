@@ -201,6 +201,8 @@ def plan_runs(*, quick: bool) -> dict[str, list[Run]]:
             Run(f"{figure}_pwlq_paper_ct", f"paper gains, continuous ({tag})", "pwlq_paper", mu, d.continuous,
                 continuous=True),
             Run(f"{figure}_pwlq_paper_100hz", f"paper gains, 100 Hz ({tag})", "pwlq_paper", mu, d.launch),
+            Run(f"{figure}_pwlq_extended", f"pwlq 100 Hz, extended plant ({tag})", "pwlq", mu, d.launch,
+                plant_model="extended"),
         ]
 
     explicit = explicit_partitions()
@@ -629,17 +631,48 @@ def _delay(trace: RunTrace, share: float = 0.5) -> float | None:
     return None if t_ref is None or t_shaft is None else t_shaft - t_ref
 
 
-def _post_lock_decay(result: RunResult) -> tuple[float | None, float | None]:
-    """Peak-to-peak of T_s - r in the first 0.3 s after lock-up, and in the last 0.3 s of the run (Nm)."""
+def _post_lock_decay(result: RunResult, share: float = 0.05) -> tuple[float | None, float | None, float | None]:
+    """After lock-up: peak-to-peak of T_s - r in the first 0.3 s and in the last 0.3 s of the run (Nm),
+    and the settling time (s after lock-up) from which |T_s - r| stays within ``share`` of the final r
+    (None if it never settles)."""
     trace, lock = result.trace, result.metrics["lockup_time_s"]
     assert trace is not None
     if lock is None:
-        return None, None
+        return None, None, None
     error = trace.shaft_torque - trace.reference
     end = float(trace.time[-1])
     early = error[_window(trace, lock, min(lock + 0.3, end))]
     late = error[_window(trace, max(lock, end - 0.3), end)]
-    return float(np.ptp(early)), float(np.ptp(late))
+    after = trace.time >= lock - 1e-9
+    outside = np.flatnonzero(after & (np.abs(error) > share * abs(float(trace.reference[-1]))))
+    if outside.size == 0:
+        settle: float | None = 0.0
+    elif outside[-1] + 1 < len(trace):
+        settle = float(trace.time[outside[-1] + 1]) - lock
+    else:
+        settle = None
+    return float(np.ptp(early)), float(np.ptp(late)), settle
+
+
+def _passive_settling(result: RunResult, share: float = 0.05) -> float | None:
+    """Time (s) the locked driveline's own shaft damping would take to bring the first post-lock
+    amplitude of T_s - r within ``share`` of the final r.
+
+    The locked driveline's shaft mode has
+    :math:`s^2 + b_s (1/J_{tot} + 1/J_v) s + k_s (1/J_{tot} + 1/J_v)`, so its
+    envelope decays as :math:`e^{-\\zeta\\omega t}` with
+    :math:`\\zeta\\omega = b_s (1/J_{tot} + 1/J_v) / 2`.
+    """
+    trace, lock = result.trace, result.metrics["lockup_time_s"]
+    assert trace is not None
+    if lock is None:
+        return None
+    p = result.run.plant
+    decay = 0.5 * p.shaft_damping * (1.0 / p.locked_inertia + 1.0 / p.vehicle_inertia)
+    after = trace.time >= lock - 1e-9
+    amplitude = float(np.max(np.abs(trace.shaft_torque[after] - trace.reference[after])))
+    band = share * abs(float(trace.reference[-1]))
+    return math.log(amplitude / band) / decay if amplitude > band else 0.0
 
 
 def _demand_at_limits(trace: RunTrace, plant: DrivelineParams) -> float:
@@ -744,7 +777,7 @@ def _claim_fig4_horizon(res: _Results, extra: dict[str, Any]) -> tuple[str, str]
 
 
 def _claim_fig5(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
-    keys = [k for k in ("fig5_pwlq", "fig5_pwlq_paper_ct") if res.get(k) is not None]
+    keys = [k for k in ("fig5_pwlq", "fig5_pwlq_extended", "fig5_pwlq_paper_ct") if res.get(k) is not None]
     if not keys:
         return res.missing_verdict("fig5_pwlq"), res.why_missing("fig5_pwlq")
     smooth = [_smooth(res.get(k).metrics) for k in keys]  # type: ignore[union-attr]
@@ -754,7 +787,8 @@ def _claim_fig5(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
 
 def _claim_fig6_earlier(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
     lines, verdicts = [], []
-    for ours, other in (("fig5_pwlq", "fig6_pwlq"), ("fig5_pwlq_paper_ct", "fig6_pwlq_paper_ct")):
+    for ours, other in (("fig5_pwlq", "fig6_pwlq"), ("fig5_pwlq_extended", "fig6_pwlq_extended"),
+                        ("fig5_pwlq_paper_ct", "fig6_pwlq_paper_ct")):
         a, b = res.get(ours), res.get(other)
         if a is None or b is None:
             lines.append(res.why_missing(ours if a is None else other))
@@ -763,7 +797,7 @@ def _claim_fig6_earlier(res: _Results, extra: dict[str, Any]) -> tuple[str, str]
         ja, jb = a.metrics["max_abs_jerk_mps3"], b.metrics["max_abs_jerk_mps3"]
         earlier = la is not None and lb is not None and lb < la
         verdicts.append(earlier and jb > ja)
-        lines.append(f"{a.run.controller}{' continuous' if a.run.continuous else ''}: lock-up {_t(la)} at mu 0.2, "
+        lines.append(f"{ours.removeprefix('fig5_')}: lock-up {_t(la)} at mu 0.2, "
                      f"{_t(lb)} at mu 0.4; max |jerk| {_f(ja)} vs {_f(jb)} m/s^3")
     if not verdicts:
         return res.missing_verdict("fig5_pwlq", "fig6_pwlq"), "; ".join(lines)
@@ -773,22 +807,23 @@ def _claim_fig6_earlier(res: _Results, extra: dict[str, Any]) -> tuple[str, str]
 
 def _claim_fig6_attenuated(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
     lines, verdicts = [], []
-    for key in ("fig6_pwlq", "fig6_pwlq_paper_ct"):
+    for key in ("fig6_pwlq", "fig6_pwlq_extended", "fig6_pwlq_paper_ct"):
         result = res.get(key)
         if result is None:
             lines.append(res.why_missing(key))
             continue
-        early, late = _post_lock_decay(result)
+        early, late, settle = _post_lock_decay(result)
         m = result.metrics
         if early is None:
             verdicts.append(False)
             lines.append(f"{key}: no lock-up within {result.run.duration:g} s")
             continue
-        rel = m["ts_tracking_rms_rel"]
-        verdicts.append(late is not None and late <= 0.2 * max(early, 1e-9) and rel is not None and rel <= 0.05)
+        passive = _passive_settling(result)
+        verdicts.append(settle is not None and passive is not None and settle <= 0.5 * passive)
         lines.append(f"{key}: peak-to-peak T_s - r {_f(early)} Nm in the 0.3 s after lock-up, {_f(late)} Nm in the "
-                     f"last 0.3 s; post-lock peak-to-peak {_f(m['post_lock_ts_p2p_Nm'])} Nm; "
-                     f"RMS after lock-up + 0.2 s {_pct(rel)} of r")
+                     f"last 0.3 s; within 5 % of r from {_t(settle)} after lock-up, where the shaft damping alone "
+                     f"would take {_t(passive)}; "
+                     f"RMS after lock-up + 0.2 s {_pct(m['ts_tracking_rms_rel'])} of r")
     if not verdicts:
         return res.missing_verdict("fig6_pwlq", "fig6_pwlq_paper_ct"), "; ".join(lines)
     verdict = SUPPORTED if all(verdicts) else CONTRADICTED if not any(verdicts) else PARTLY
@@ -1015,13 +1050,14 @@ CLAIMS: tuple[tuple[str, str, str, ClaimFunction], ...] = (
     ("fig5-smooth", "Fig. 5: at mu 0.2 the PWLQ closes the clutch very smoothly, the states follow their "
      "references and the control action is small.",
      f"supported if the run locks, max |jerk| <= {COMFORT_JERK:g} m/s^3 and the drive-shaft torque RMS error after "
-     "lock-up + 0.2 s is at most 5 % of r, for our pwlq and for the published gains in continuous time",
+     "lock-up + 0.2 s is at most 5 % of r, for our pwlq (reduced and extended plant) and for the published gains "
+     "in continuous time",
      _claim_fig5),
     ("fig6-earlier", "Fig. 6: at mu 0.4 the clutch locks up somewhat earlier and more abruptly.",
      "supported if the lock-up is earlier and the peak jerk higher than at mu 0.2", _claim_fig6_earlier),
     ("fig6-attenuated", "Fig. 6: at mu 0.4 the drive-shaft oscillations are well attenuated.",
-     "supported if the peak-to-peak of T_s - r in the last 0.3 s is at most 20 % of that in the 0.3 s after "
-     "lock-up and the RMS error after lock-up + 0.2 s is at most 5 % of r", _claim_fig6_attenuated),
+     "supported if |T_s - r| settles within 5 % of the final r after lock-up in at most half the time the shaft "
+     "damping of the locked driveline alone would take from the same first amplitude", _claim_fig6_attenuated),
     ("fig8-faster", "Fig. 8: the PI engages faster than the PWLQ.",
      "supported if the PI locks earlier than each PWLQ run", _claim_fig8_faster),
     ("fig8-engine", "Fig. 8: unlike the PWLQ, the PI does not slow the engine down first.",
@@ -1118,7 +1154,7 @@ def write_figures(out: Path, plan: Mapping[str, list[Run]], results: Mapping[str
             mu = runs[0].mu
             for run in runs:
                 single(run.key, f"Fig. {experiment[-1]} rerun: {run.label}")
-            overlay(f"{experiment}_comparison", [runs[0].key, runs[1].key],
+            overlay(f"{experiment}_comparison", [runs[0].key, runs[3].key, runs[1].key],
                     f"Fig. {experiment[-1]} rerun, mu {mu:g}: synthesized 100 Hz PWLQ vs published gains "
                     "(continuous)", duration=runs[0].duration)
         elif experiment == "fig8":
