@@ -216,11 +216,14 @@ class _SequenceExplorer:
         if radius < _RADIUS_MIN:
             return None, []
         # Facets: one relative Chebyshev LP per row; rows without a facet are redundant.
+        # The (exact) bounding box proves most redundant rows without an LP.
+        lower, upper = _bounding_box(A, b)
+        box_c, box_h = 0.5 * (lower + upper), 0.5 * (upper - lower)
+        reach = A @ box_c + np.abs(A) @ box_h
         keep, steps, facet_points, crossable = [], [], [center], []
-        slack = b - A @ center
         for j in range(A.shape[0]):
-            if slack[j] > 2.0 * 1.0 + 1e-9 and j >= n_cross:
-                continue   # a box row farther than the box diameter cannot bound the region
+            if reach[j] < b[j] - 1e-9:
+                continue
             fc, fr = chebyshev_ball(A, b, on_row=j)
             if fr <= _FACET_MIN:
                 continue
@@ -238,7 +241,6 @@ class _SequenceExplorer:
         Cth = W.T @ Cq @ W
         cth = W.T @ (Cq @ w0 + cq)
         c0 = float(0.5 * w0 @ Cq @ w0 + cq @ w0 + p.cost_constant)
-        lower, upper = _bounding_box(A, b)
         del nz
         return CriticalRegion(sequence=self.index, active=active, A=A, b=b, Z=Z, z0=z0, Cq=Cth, c=cth, c0=c0,
                               center=center, radius=radius, lower=lower, upper=upper,
