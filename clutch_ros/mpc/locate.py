@@ -420,8 +420,18 @@ class ValueLocator:
         bounds = np.searchsorted(seq_sorted, np.arange(p.modes.shape[0] + 1))
         first_mode = p.modes[:, 0].tolist()
         ranges = [(s, int(bounds[s]), int(bounds[s + 1])) for s in range(p.modes.shape[0]) if bounds[s + 1] > bounds[s]]
-        self._slip_ranges = [r for r in ranges if first_mode[r[0]] == 0]
-        self._stick_ranges = [r for r in ranges if first_mode[r[0]] == 1]
+        # Per first mode: the pieces of its sequences as one block, ranges relative to the block.
+        self._blocks = []
+        for mode in (0, 1):
+            own = [r for r in ranges if first_mode[r[0]] == mode]
+            if own:
+                lo, hi = own[0][1], own[-1][2]
+                if any(a[2] != b[1] for a, b in zip(own, own[1:])):
+                    raise AssertionError("the pieces of one first mode must be contiguous")
+                self._blocks.append((np.ascontiguousarray(self._At[:, lo:hi]), self._b[lo:hi].copy(),
+                                     [(s, a - lo, b - lo, a) for s, a, b in own]))
+            else:
+                self._blocks.append((np.zeros((self._At.shape[0], 0)), np.zeros(0), []))
         self.npieces = len(self._b)
 
     def _group(self, regions: NDArray[np.int64]) -> tuple[Any, ...]:
@@ -449,11 +459,12 @@ class ValueLocator:
 
         ``theta`` must lie in the parameter box (see :meth:`in_box`).
         """
-        values = theta @ self._At + self._b
+        At, bt, ranges = self._blocks[0 if theta[1] >= self._eta else 1]
+        values = theta @ At + bt
         best_region, best_cost = -1, np.inf
-        for _, lo, hi in (self._slip_ranges if theta[1] >= self._eta else self._stick_ranges):
+        for _, lo, hi, offset in ranges:
             g = lo + int(values[lo:hi].argmax())
-            regions, A, b, starts, single = self._groups[g]
+            regions, A, b, starts, single = self._groups[offset - lo + g]
             if single:
                 if (A @ theta - b).max() > _INSIDE_TOL:
                     continue
