@@ -20,6 +20,21 @@ controller issued itself, and the drive-shaft torque reference. The clutch input
   sequence at every step (DAQP, or HiGHS for the plain LP) and applies the
   first move of the cheapest.
 
+The design model takes the engine torque ``T_e`` as an input that acts at once;
+the engine follows its request through the lag ``T_e' = (\\hat T_e - T_e)/\\tau``.
+With ``engine_lag_compensation`` (default on) the controller requests
+
+.. math::
+
+    \\hat T_e = \\frac{T_{e,0} - a\\, T_{e,meas}}{1 - a}, \\qquad a = e^{-t_s/\\tau},
+
+which brings the lagging torque from its measured value to the planned
+``T_{e,0}`` by the next sample. The input bounds and move limits of the problem
+hold for the planned torque; the request itself is limited by the supervisor.
+Without it, the N = 2 controller drives the engine under ``w_e,min`` and opens
+the clutch again on each approach: on the reduced plant at mu = 0.2 it locks up
+at 2.14 s with a minimum of 1032 rpm, against 1.44 s and 1101 rpm with it.
+
 Infeasibility never reaches the actuator: the state constraints are soft, so
 every parameter in the box has a solution; outside the box (or, for the
 explicit controller, in a gap of the partition) the explicit fallback law of
@@ -107,8 +122,14 @@ class _LaunchMpc:
         self.infeasible_steps = 0
 
     def initialize(self, y: Measurement, ref: ReferenceSample, previous: Command | None) -> None:
+        """Take over from ``previous``: its clutch demand, and the engine torque measured in ``y``.
+
+        The engine input of the design model is the engine torque itself (the
+        request is derived from it, see :meth:`step`), so the measured torque is
+        the previous input of a bumpless takeover.
+        """
         if previous is not None:
-            self.u_prev = np.clip([previous.clutch_torque, previous.engine_torque], self._umin, self._umax)
+            self.u_prev = np.clip([previous.clutch_torque, y.engine_torque], self._umin, self._umax)
         else:
             self.u_prev = None
 
@@ -157,6 +178,8 @@ class ExplicitMpcController(_LaunchMpc):
         Partition from ``clutch_ros build-empc``; empty for the packaged one.
     config_file : str
         MPC design file (``config/empc.yaml`` layout); empty for the defaults.
+    engine_lag_compensation : bool
+        Request the engine torque through the inverse of the engine lag (module docstring).
     **overrides
         Fields of :class:`~clutch_ros.mpc.problem.EmpcConfig` (``horizon=3``, ...).
 
@@ -209,6 +232,8 @@ class OnlineMpcController(_LaunchMpc):
         or ``"highs"`` (the plain LP of the infinity-norm cost).
     config_file : str
         MPC design file; empty for the defaults.
+    engine_lag_compensation : bool
+        Request the engine torque through the inverse of the engine lag (module docstring).
     **overrides
         Fields of :class:`~clutch_ros.mpc.problem.EmpcConfig`.
     """
