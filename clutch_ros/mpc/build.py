@@ -19,12 +19,6 @@ from .problem import PARAMETER_NAMES, EmpcConfig, MpcProblem
 __all__ = ["build_partition", "assemble_partition"]
 
 
-def _progress(enabled: bool, total: int, desc: str):  # type: ignore[no-untyped-def]
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=desc, unit="seq", disable=not enabled, leave=True, dynamic_ncols=True)
-
-
 def build_partition(plant: DrivelineParams, config: EmpcConfig, *, progress: bool = True,
                     samples: int = 20000, rounds: int = 8, seed: int = 0,
                     log: Callable[[str], None] | None = None) -> Partition:
@@ -42,13 +36,15 @@ def build_partition(plant: DrivelineParams, config: EmpcConfig, *, progress: boo
     load_before = os.getloadavg()
     regions: list[CriticalRegion] = []
     per_sequence = []
-    with _progress(progress, len(problem.sequences), f"N={config.horizon} sequences") as bar_seq, \
-            tqdm(desc="regions", unit="reg", disable=not progress, leave=True, dynamic_ncols=True) as bar_reg:
+    with tqdm(total=len(problem.sequences), desc=f"N={config.horizon} mode sequences", unit="seq",
+              disable=not progress, dynamic_ncols=True) as bar_seq, \
+            tqdm(desc="critical regions", unit="reg", disable=not progress, dynamic_ncols=True) as bar_reg:
         for index, prog in enumerate(problem.sequences):
             t0 = time.perf_counter()
             found = explore_sequence(prog, index, samples=samples, rounds=rounds, seed=seed, tick=bar_reg.update)
             regions.extend(found)
-            per_sequence.append({"modes": [("slip", "stick")[m] for m in prog.modes], "regions": len(found), "seconds": round(time.perf_counter() - t0, 3)})
+            per_sequence.append({"modes": [("slip", "stick")[m] for m in prog.modes], "regions": len(found),
+                                 "seconds": round(time.perf_counter() - t0, 3)})
             bar_seq.update(1)
             if log is not None:
                 log(f"sequence {index} {per_sequence[-1]['modes']}: {len(found)} regions "
