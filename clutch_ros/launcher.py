@@ -235,9 +235,19 @@ def report(bag: Path, args: argparse.Namespace, wall: float) -> int:
     from .analyze import load_trace_or_exit
     from .metrics import format_metrics_table, launch_metrics
 
-    trace = load_trace_or_exit(bag)
-    if trace is None:
-        return 1
+    if args.controller == "open_loop":
+        # No controller ran, so there are no commands to require.
+        from .bag import BagError, load_trace
+
+        try:
+            trace = load_trace(bag)
+        except BagError as exc:
+            print(f"clutch_ros launch: {bag}: {exc}", file=sys.stderr)
+            return 1
+    else:
+        trace = load_trace_or_exit(bag)
+        if trace is None:
+            return 1
     metrics = launch_metrics(trace)
     metrics["wall_time_s"] = round(wall, 2)
     if args.json:

@@ -33,7 +33,7 @@ class ControllerNode(Node):
         self._candidate: Controller | None = None
         try:
             controller = self._build(self.settings.values)
-        except (UnknownStrategyError, ParameterError, OSError, ValueError) as exc:
+        except (UnknownStrategyError, ParameterError, OSError, ValueError, ImportError) as exc:
             raise StartupError(f"strategy {self.settings.values.strategy!r} cannot start: {exc}") from exc
         self.supervisor = Supervisor(controller, self.physics.values, self.settings.values)
         self.strategy = self.settings.values.strategy
@@ -74,7 +74,7 @@ class ControllerNode(Node):
                 self._candidate = self._build(values)
             except UnknownStrategyError:
                 raise
-            except (OSError, ValueError) as exc:
+            except (OSError, ValueError, ImportError) as exc:
                 raise ValueError(f"strategy {values.strategy!r} cannot start, keeping {self.strategy!r}: {exc}") from exc
 
     def _changed(self, values: ControllerParams, changed: set[str]) -> None:
@@ -148,7 +148,7 @@ class ControllerNode(Node):
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return run_node(ControllerNode, argv)
+    return run_node(ControllerNode, argv, priority=lambda node: node.settings.values.thread_priority)
 
 
 if __name__ == "__main__":

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import sys
 import time
 from collections.abc import Sequence
@@ -21,7 +20,11 @@ from ..params import DrivelineParams, PlantNodeParams
 from ..sim import StepDisturbance
 from . import messages
 from .ros_params import ParameterSet
-from .runner import run_node
+from .runner import raise_priority, run_node
+
+
+OPEN_LOOP_PACE = 0.1
+"""Wall time per sample of an open-loop lock-step run, as a fraction of the sample time."""
 
 
 def make_disturbance(values: PlantNodeParams) -> StepDisturbance | None:
@@ -175,27 +178,15 @@ def run_lockstep(node: PlantNode, executor: SingleThreadedExecutor) -> None:
             # has passed since the last one and the guard reports it stale.
             node.advance(time.monotonic_ns())
         else:
-            executor.spin_once(timeout_sec=0.0)
+            # No command paces an open-loop lock-step run: hold it to ten times
+            # real time, which keeps a recorder within the publishers' history.
+            executor.spin_once(timeout_sec=OPEN_LOOP_PACE * node.physics.values.sample_time)
             node.advance(time.monotonic_ns())
     node.publish()
 
 
-def raise_priority(node: PlantNode) -> None:
-    """Run the real-time loop under SCHED_FIFO at ``thread_priority``, if the system allows it."""
-    priority = node.settings.values.thread_priority
-    if priority <= 0:
-        return
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        node.get_logger().info(f"real-time loop runs under SCHED_FIFO, priority {priority}")
-    except (PermissionError, OSError, AttributeError) as exc:
-        node.get_logger().warning(f"could not set SCHED_FIFO priority {priority} ({exc}); "
-                                  "running with the normal scheduler")
-
-
 def run_realtime(node: PlantNode, executor: SingleThreadedExecutor) -> None:
     """A 100 Hz loop against absolute deadlines, holding the latest command between samples."""
-    raise_priority(node)
     dt = node.dt_ns
     deadline = time.monotonic_ns()
     node.guard.received_at_ns = deadline  # the time-out counts from the first sample
@@ -228,6 +219,7 @@ def _body(node: PlantNode, executor: SingleThreadedExecutor) -> int:
                                 f"after {node.settings.values.start_timeout:.0f} s")
         return 1
     time.sleep(0.3)  # let both sides of every new match settle
+    raise_priority(node, node.settings.values.thread_priority)
     start = time.monotonic()
     node.get_logger().info(f"launch starts ({node.settings.values.mode}, {node.physics.values.plant_model} plant)")
     if node.settings.values.mode == "lockstep":

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import signal
 import sys
 from collections.abc import Callable, Sequence
 from typing import TypeVar
@@ -16,12 +18,29 @@ from ..params import ParameterError
 N = TypeVar("N", bound=Node)
 
 
+def raise_priority(node: Node, priority: int) -> None:
+    """Run this process under SCHED_FIFO at ``priority`` (1-99) if the system allows it; 0 leaves it alone.
+
+    The plant and the controller are the control path: under the real-time
+    scheduler they preempt the recorder and other work on a busy machine.
+    """
+    if priority <= 0:
+        return
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        node.get_logger().info(f"running under SCHED_FIFO, priority {priority}")
+    except (PermissionError, OSError, AttributeError) as exc:
+        node.get_logger().warning(f"could not set SCHED_FIFO priority {priority} ({exc}); "
+                                  "running with the normal scheduler")
+
+
 class StartupError(RuntimeError):
     """A node cannot start: the message says why and names the offending input."""
 
 
 def run_node(factory: Callable[[], N], argv: Sequence[str] | None,
-             body: Callable[[N, SingleThreadedExecutor], int] | None = None) -> int:
+             body: Callable[[N, SingleThreadedExecutor], int] | None = None, *,
+             priority: Callable[[N], int] | None = None) -> int:
     """Initialise rclpy, build the node, spin it (or run ``body``), and shut down cleanly.
 
     A bad parameter at start-up ends the process with exit code 2 and one line
@@ -33,6 +52,8 @@ def run_node(factory: Callable[[], N], argv: Sequence[str] | None,
     code = 0
     try:
         node = factory()
+        if priority is not None:
+            raise_priority(node, priority(node))
         executor = SingleThreadedExecutor()
         executor.add_node(node)
         if body is None:
@@ -43,9 +64,13 @@ def run_node(factory: Callable[[], N], argv: Sequence[str] | None,
         code = 0
     except (ParameterError, StartupError, InvalidParameterValueException, InvalidParameterTypeException,
             ParameterException) as exc:
-        print(f"{getattr(node, 'get_name', lambda: 'node')()}: {exc}", file=sys.stderr)
+        name = node.get_name() if node is not None else getattr(factory, "__name__", "node").removesuffix("Node").lower()
+        print(f"{name}: {exc}", file=sys.stderr)
         code = 2
     finally:
+        # A terminal Ctrl-C under ros2 launch arrives twice (terminal and launch):
+        # the second must not interrupt the clean-up.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
