@@ -22,6 +22,7 @@ import argparse
 import json
 import os
 import platform
+import re
 import sys
 import time
 from pathlib import Path
@@ -154,11 +155,33 @@ def bench_horizon(horizon: int, partition_file: str | None, points_count: int, c
     return result
 
 
+def unfinished_build(horizon: int, log_file: str) -> dict[str, object]:
+    """Figures of a build still running (or stopped): its completed sequences and last region count.
+
+    ``log_file`` is the standard error of ``clutch_ros build-empc`` (progress bars and one line per
+    finished mode sequence).
+    """
+    text = Path(log_file).read_text(errors="replace").replace("\r", "\n")
+    done = [{"sequence": int(m.group(1)), "modes": m.group(2), "regions": int(m.group(3)), "seconds": float(m.group(4))}
+            for m in re.finditer(r"sequence (\d+) (\[[^\]]*\]): (\d+) regions in ([\d.]+) s", text)]
+    progress = re.findall(r"(?:critical )?regions: (\d+)reg \[(\d+):(\d+)(?::(\d+))?", text)
+    last = progress[-1] if progress else None
+    elapsed = None
+    if last is not None:
+        parts = [int(x) for x in last[1:] if x]
+        elapsed = parts[0] * 60 + parts[1] if len(parts) == 2 else parts[0] * 3600 + parts[1] * 60 + parts[2]
+    return {"horizon": horizon, "build": {"finished": False, "sequences_finished": done,
+                                          "regions_found_so_far": int(last[0]) if last else None,
+                                          "elapsed_seconds_so_far": elapsed, "log": log_file}}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--horizons", type=int, nargs="+", default=[2, 3, 4])
     parser.add_argument("--partition", action="append", default=[], metavar="N=FILE",
                         help="use a partition built earlier for horizon N")
+    parser.add_argument("--unfinished", action="append", default=[], metavar="N=LOG",
+                        help="report the progress of a build of horizon N that has not finished, from its log")
     parser.add_argument("--points", type=int, default=2000)
     parser.add_argument("--cvxpy-points", type=int, default=200)
     parser.add_argument("--seed", type=int, default=7)
@@ -184,6 +207,9 @@ def main(argv: list[str] | None = None) -> int:
         entry = bench_horizon(n, files.get(n), args.points, args.cvxpy_points, args.seed, save_dir)
         report["horizons"].append(entry)  # type: ignore[union-attr]
         print(json.dumps(entry, indent=2), file=sys.stderr, flush=True)
+    for item in args.unfinished:
+        n, _, log = item.partition("=")
+        report["horizons"].append(unfinished_build(int(n), log))  # type: ignore[union-attr]
     report["machine"]["load_average_at_end"] = [round(x, 2) for x in os.getloadavg()]  # type: ignore[index]
     report["wall_seconds"] = round(time.time() - started, 1)
     out = Path(args.out)
