@@ -234,14 +234,12 @@ class _SequenceExplorer:
                 steps.append(fc + _STEP * A[j])
         A, b = A[keep], b[keep]
         Cq, cq = p.cost_quadratic, p.cost_linear
-        nz = p.nz
         # V(z, th) with z = Z th + z0: quadratic in th.
         W = np.vstack([Z, np.eye(d)])
         w0 = np.concatenate([z0, np.zeros(d)])
         Cth = W.T @ Cq @ W
         cth = W.T @ (Cq @ w0 + cq)
         c0 = float(0.5 * w0 @ Cq @ w0 + cq @ w0 + p.cost_constant)
-        del nz
         return CriticalRegion(sequence=self.index, active=active, A=A, b=b, Z=Z, z0=z0, Cq=Cth, c=cth, c0=c0,
                               center=center, radius=radius, lower=lower, upper=upper,
                               points=np.array(facet_points), crossable=np.array(crossable, dtype=bool)), steps

@@ -98,7 +98,6 @@ class _HighsSequence:
         inf = highspy.kHighsInf
         self.highs.addVars(n, np.full(n, -inf), np.full(n, inf))
         self.highs.changeColsCost(n, np.arange(n, dtype=np.int32), prog.cost_linear[:n])
-        rows, cols = np.nonzero(prog.G)
         G = prog.G
         starts, index, value = [], [], []
         for i in range(m):
