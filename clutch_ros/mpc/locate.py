@@ -80,9 +80,10 @@ class SearchTree:
     leaf_regions: NDArray[np.int32]
 
 
-def _is_box_row(a: NDArray[np.float64], b: float) -> bool:
-    big = np.abs(a) > 1e-12
-    return bool(big.sum() == 1 and abs(abs(a[big][0]) - 1.0) < 1e-12 and abs(b - 1.0) < 1e-12)
+def _box_rows(A: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """Rows that are faces of the normalised box (``+/- th_j <= 1``)."""
+    big = np.abs(A) > 1e-12
+    return (big.sum(axis=1) == 1) & (np.abs(np.abs(A).max(axis=1) - 1.0) < 1e-12) & (np.abs(b - 1.0) < 1e-12)
 
 
 def _canonical(rows_A: NDArray[np.float64], rows_b: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
@@ -113,7 +114,7 @@ def build_search_tree(A: NDArray[np.float64], b: NDArray[np.float64], offsets: N
     rng = np.random.default_rng(seed)
     n_regions = len(offsets) - 1
     row_region = np.repeat(np.arange(n_regions), np.diff(offsets))
-    box = np.array([_is_box_row(A[k], b[k]) for k in range(len(b))], dtype=bool)
+    box = _box_rows(A, b)
     plane_of_row, planes_A, planes_b, sign = _canonical(A[~box], b[~box])
     region_of_row = row_region[~box]
     n_facet_planes = len(planes_b)
@@ -269,7 +270,7 @@ class PointLocator:
             rows_A, rows_b, counts = [], [], []
             for r in regions.tolist():
                 Ar, br = p.region_rows(r)
-                keep = np.array([not _is_box_row(Ar[j], br[j]) for j in range(len(br))], dtype=bool)
+                keep = ~_box_rows(Ar, br)
                 if keep.any():
                     rows_A.append(Ar[keep])
                     rows_b.append(br[keep])
@@ -440,7 +441,7 @@ class ValueLocator:
         rows_A, rows_b, counts = [], [], []
         for r in regions.tolist():
             Ar, br = p.region_rows(r)
-            keep = np.array([not _is_box_row(Ar[j], br[j]) for j in range(len(br))], dtype=bool)
+            keep = ~_box_rows(Ar, br)
             if not keep.any():
                 Ar, br, keep = np.zeros((1, Ar.shape[1])), np.ones(1), np.ones(1, dtype=bool)
             Ap = Ar[keep] / h
