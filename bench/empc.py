@@ -3,10 +3,11 @@
 For every horizon it reports the build (time, regions, distinct first-move
 laws, mode sequences) and, at the same parameter points, the time of
 
-* the explicit lookup (:class:`~clutch_ros.mpc.locate.ValueLocator`, first move included),
+* the explicit lookup (:class:`~clutch_ros.mpc.locate.ValueLocator`, first move included;
+  cold at points uniform over the box, warm-started along launches in time order),
 * the online solve with DAQP called directly (the regularised QP, every admissible sequence),
 * the online solve with HiGHS called directly (the plain LP, every admissible sequence),
-* the same LPs through cvxpy (parameters, default solver), on a subset of the points,
+* the same LPs through cvxpy (parameters, default solver), on a subset of the box points,
 
 and the ratios of their medians. A horizon is built in this run unless
 ``--partition N=FILE`` names a partition built earlier by ``clutch_ros build-empc``;
@@ -38,11 +39,12 @@ from clutch_ros.mpc.problem import MpcProblem
 from clutch_ros.params import DrivelineParams
 
 
-def parameter_points(problem: MpcProblem, count: int, seed: int) -> np.ndarray:
-    """Half uniform over the parameter box, half from online-MPC launches (mu 0.1-0.3, +/-10 Nm, 2 s each)."""
+def parameter_points(problem: MpcProblem, count: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """``count`` points uniform over the parameter box, and ``count`` consecutive samples of
+    online-MPC launches (mu 0.1-0.3, +/-10 Nm, in time order)."""
     cfg = problem.config
     rng = np.random.default_rng(seed)
-    box = rng.uniform(cfg.parameter_min, cfg.parameter_max, (count - count // 2, 7))
+    box = rng.uniform(cfg.parameter_min, cfg.parameter_max, (count, 7))
     rows = []
     i = problem.plant.gear_ratio
     for mu, d in ((0.1, 0.0), (0.15, 10.0), (0.2, 0.0), (0.25, -10.0), (0.3, 10.0), (0.3, -10.0)):
@@ -51,9 +53,8 @@ def parameter_points(problem: MpcProblem, count: int, seed: int) -> np.ndarray:
                                      tr.clutch_speed / i - tr.wheel_speed, tr.shaft_torque,
                                      np.r_[0.0, tr.clutch_demand[:-1]], np.r_[0.0, tr.engine_request[:-1]],
                                      tr.reference])[1:])
-    traj = np.vstack(rows)
-    traj = traj[rng.choice(len(traj), count // 2, replace=False)]
-    return np.vstack([box, np.clip(traj, cfg.parameter_min, cfg.parameter_max)])
+    traj = np.clip(np.vstack(rows)[:count], cfg.parameter_min, cfg.parameter_max)
+    return box, traj
 
 
 def timed(fn, points: np.ndarray, repeat: int = 1) -> np.ndarray:  # type: ignore[no-untyped-def]
@@ -116,41 +117,52 @@ def bench_horizon(horizon: int, partition_file: str | None, points_count: int, c
         if save_dir is not None:
             save_partition(save_dir / f"empc_n{horizon}.npz", partition)
     h = partition.header
-    locator = ValueLocator(partition)
-    points = parameter_points(problem, points_count, seed)
+    cold = ValueLocator(partition, warm_start=False)
+    warm = ValueLocator(partition, warm_start=True)
+    box, traj = parameter_points(problem, points_count, seed)
     daqp, highs = OnlineSolver(problem, backend="daqp"), OnlineSolver(problem, backend="highs")
-    moves = [locator.first_move(theta)[0] for theta in points]
+    every = np.vstack([box, traj])
+    moves = [cold.first_move(theta)[0] for theta in every]
     misses = sum(u is None for u in moves)
-    worst = max((float(np.max(np.abs(u - daqp.solve(t).u))) for u, t in zip(moves, points) if u is not None),
+    worst = max((float(np.max(np.abs(u - daqp.solve(t).u))) for u, t in zip(moves, every) if u is not None),
                 default=float("nan"))
-    lookup = timed(locator.first_move, points, repeat=3)
-    online_daqp = timed(daqp.solve, points, repeat=3)
-    online_highs = timed(highs.solve, points)
+    lookup = timed(cold.first_move, box, repeat=3)
+    online_daqp = timed(daqp.solve, box, repeat=3)
+    online_highs = timed(highs.solve, box)
+    # In time order along launches, every solver warm-started from the previous sample.
+    warm.reset()
+    lookup_traj = timed(warm.first_move, traj)
+    daqp_traj = timed(OnlineSolver(problem, backend="daqp").solve, traj)
+    highs_traj = timed(OnlineSolver(problem, backend="highs").solve, traj)
     result: dict[str, object] = {
         "horizon": horizon,
         "build": {
+            "finished": True,
             "seconds": h["build_seconds"], "regions": h["regions"], "distinct_first_move_laws": h["distinct_laws"],
             "mode_sequences": h["mode_sequences"], "halfspaces": h["halfspaces"],
             "load_average_at_build_start": h["build_load_average"], "built_in_this_run": built_here,
-            "built_at_unix": h["built_at_unix"],
+            "built_at_unix": h["built_at_unix"], "sequences": h["sequences"],
         },
-        "value_pieces": locator.npieces,
-        "points": int(len(points)),
+        "value_pieces": cold.npieces,
+        "points": {"box_uniform": int(len(box)), "launch_samples_in_order": int(len(traj))},
         "points_outside_every_region": int(misses),
         "max_abs_u_difference_explicit_vs_daqp_Nm": worst,
-        "lookup": stats(lookup),
-        "online_daqp_direct": stats(online_daqp),
-        "online_highs_direct": stats(online_highs),
+        "box_points": {"lookup": stats(lookup), "online_daqp_direct": stats(online_daqp),
+                       "online_highs_direct": stats(online_highs)},
+        "launch_points": {"lookup_warm_started": stats(lookup_traj), "online_daqp_direct": stats(daqp_traj),
+                          "online_highs_direct": stats(highs_traj)},
     }
-    ratios = {"daqp_over_lookup": float(np.median(online_daqp) / np.median(lookup)),
-              "highs_over_lookup": float(np.median(online_highs) / np.median(lookup))}
+    ratios = {"box_daqp_over_lookup": float(np.median(online_daqp) / np.median(lookup)),
+              "box_highs_over_lookup": float(np.median(online_highs) / np.median(lookup)),
+              "launch_daqp_over_lookup": float(np.median(daqp_traj) / np.median(lookup_traj)),
+              "launch_highs_over_lookup": float(np.median(highs_traj) / np.median(lookup_traj))}
     if cvxpy_count > 0:
         cv = CvxpyLp(problem)
-        sub = points[:: max(1, len(points) // cvxpy_count)][:cvxpy_count]
+        sub = box[:: max(1, len(box) // cvxpy_count)][:cvxpy_count]
         cv.solve(sub[0])            # compile once, outside the timing
         cvx = timed(cv.solve, sub)
-        result["online_cvxpy"] = stats(cvx)
-        ratios["cvxpy_over_lookup"] = float(np.median(cvx) / np.median(lookup))
+        result["box_points"]["online_cvxpy"] = stats(cvx)  # type: ignore[index]
+        ratios["box_cvxpy_over_lookup"] = float(np.median(cvx) / np.median(lookup[:: max(1, len(box) // cvxpy_count)][:cvxpy_count]))
     result["ratios_of_medians"] = {k: round(v, 1) for k, v in ratios.items()}
     return result
 
@@ -182,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
                         help="use a partition built earlier for horizon N")
     parser.add_argument("--unfinished", action="append", default=[], metavar="N=LOG",
                         help="report the progress of a build of horizon N that has not finished, from its log")
-    parser.add_argument("--points", type=int, default=2000)
+    parser.add_argument("--points", type=int, default=1000, help="box points, and as many launch samples")
     parser.add_argument("--cvxpy-points", type=int, default=200)
     parser.add_argument("--seed", type=int, default=7)
     parser.add_argument("--save-dir", default="", help="keep partitions built in this run here")

@@ -210,6 +210,12 @@ class ExplicitMpcController(_LaunchMpc):
             self.locator = PointLocator(self.partition)
             self._normalise = True
 
+    def reset(self) -> None:
+        super().reset()
+        locator = getattr(self, "locator", None)
+        if isinstance(locator, ValueLocator):
+            locator.reset()
+
     def step(self, y: Measurement, ref: ReferenceSample) -> ControlOutput:
         theta = self.parameter(y, ref)
         if not self.in_box(theta):

@@ -382,13 +382,16 @@ class ValueLocator:
     sequence wins; ties go to the lower sequence index, as online.
 
     Everything is converted to the physical parameter ``theta`` at construction,
-    so a lookup needs no normalisation.
+    so a lookup needs no normalisation. With ``warm_start`` each sequence first
+    tests the region it returned last time (consecutive samples of a launch
+    mostly stay in it) and evaluates the pieces only when that test fails.
     """
 
-    def __init__(self, partition: Partition) -> None:
+    def __init__(self, partition: Partition, *, warm_start: bool = True) -> None:
         p = partition
         if p.cost_quadratic is not None:
             raise ValueError("the value-function locator needs the infinity-norm (affine) cost")
+        self.warm_start = warm_start
         self.partition = p
         c, h = p.center, p.halfwidth
         self._lo, self._hi = c - h, c + h
@@ -434,6 +437,18 @@ class ValueLocator:
             else:
                 self._blocks.append((np.zeros((self._At.shape[0], 0)), np.zeros(0), []))
         self.npieces = len(self._b)
+        # Where each region's rows sit in its group, for the warm start.
+        self._P = np.ascontiguousarray(self._At.T)
+        self._where: dict[int, tuple[int, int, int]] = {}
+        for gi, (regions, A, _, starts, _) in enumerate(self._groups):
+            ends = list(starts[1:]) + [A.shape[0]]
+            for r, a, e in zip(regions, starts.tolist(), ends):
+                self._where[int(r)] = (gi, int(a), int(e))
+        self._last = [-1] * p.modes.shape[0]
+
+    def reset(self) -> None:
+        """Forget the regions of the previous call (the warm start)."""
+        self._last = [-1] * len(self._last)
 
     def _group(self, regions: NDArray[np.int64]) -> tuple[Any, ...]:
         p = self.partition
@@ -461,22 +476,34 @@ class ValueLocator:
         ``theta`` must lie in the parameter box (see :meth:`in_box`).
         """
         At, bt, ranges = self._blocks[0 if theta[1] >= self._eta else 1]
-        values = theta @ At + bt
+        values = None
         best_region, best_cost = -1, np.inf
-        for _, lo, hi, offset in ranges:
-            g = lo + int(values[lo:hi].argmax())
-            regions, A, b, starts, single = self._groups[offset - lo + g]
-            if single:
-                if (A @ theta - b).max() > _INSIDE_TOL:
-                    continue
-                r = regions[0]
-            else:
-                inside = np.flatnonzero(np.maximum.reduceat(A @ theta - b, starts) <= _INSIDE_TOL)
-                if inside.shape[0] == 0:
-                    continue
-                r = regions[int(inside[0])]
-            cost = float(values[g])
-            if cost < best_cost - TIE_TOLERANCE * (1.0 + abs(cost)):
+        last = self._last
+        for s, lo, hi, offset in ranges:
+            r, cost = last[s], 0.0
+            if r >= 0:
+                gi, a, e = self._where[r]
+                group = self._groups[gi]
+                if (group[1][a:e] @ theta - group[2][a:e]).max() <= _INSIDE_TOL:
+                    cost = float(self._P[gi] @ theta + self._b[gi])
+                else:
+                    r = -1
+            if r < 0:
+                if values is None:
+                    values = theta @ At + bt
+                g = lo + int(values[lo:hi].argmax())
+                regions, A, b, starts, single = self._groups[offset - lo + g]
+                if single:
+                    if (A @ theta - b).max() <= _INSIDE_TOL:
+                        r = regions[0]
+                else:
+                    inside = np.flatnonzero(np.maximum.reduceat(A @ theta - b, starts) <= _INSIDE_TOL)
+                    if inside.shape[0]:
+                        r = regions[int(inside[0])]
+                cost = float(values[g])
+            if self.warm_start:
+                last[s] = r
+            if r >= 0 and cost < best_cost - TIE_TOLERANCE * (1.0 + abs(cost)):
                 best_region, best_cost = r, cost
         return Location(best_region, best_cost)
 
