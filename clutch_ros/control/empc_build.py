@@ -30,6 +30,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--horizon", type=int, default=None, help="override the horizon N of the config")
     parser.add_argument("--cost", choices=("inf", "quadratic"), default=None, help="override the stage cost")
     parser.add_argument("--samples", type=int, default=20000, help="random points per completion round of each sequence")
+    parser.add_argument("--rounds", type=int, default=40, help="at most this many completion rounds per sequence")
     parser.add_argument("--seed", type=int, default=0, help="seed of the completion sampling")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.add_argument("--json", action="store_true", help="print the build summary as JSON")
@@ -45,7 +46,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ParameterError as exc:
         print(f"clutch_ros build-empc: {exc}", file=sys.stderr)
         return 2
-    partition = build_partition(plant, config, progress=not args.quiet, samples=args.samples, seed=args.seed,
+    partition = build_partition(plant, config, progress=not args.quiet, samples=args.samples, rounds=args.rounds,
+                                seed=args.seed,
                                 log=None if args.quiet else (lambda text: print(text, file=sys.stderr)))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

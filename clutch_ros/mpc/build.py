@@ -20,7 +20,7 @@ __all__ = ["build_partition", "assemble_partition"]
 
 
 def build_partition(plant: DrivelineParams, config: EmpcConfig, *, progress: bool = True,
-                    samples: int = 20000, rounds: int = 8, seed: int = 0,
+                    samples: int = 20000, rounds: int = 40, seed: int = 0,
                     log: Callable[[str], None] | None = None) -> Partition:
     """Solve the launch MPC of ``config`` for ``plant`` explicitly.
 
@@ -41,10 +41,12 @@ def build_partition(plant: DrivelineParams, config: EmpcConfig, *, progress: boo
             tqdm(desc="critical regions", unit="reg", disable=not progress, dynamic_ncols=True) as bar_reg:
         for index, prog in enumerate(problem.sequences):
             t0 = time.perf_counter()
-            found = explore_sequence(prog, index, samples=samples, rounds=rounds, seed=seed, tick=bar_reg.update)
+            completion: dict[str, float] = {}
+            found = explore_sequence(prog, index, samples=samples, rounds=rounds, seed=seed, tick=bar_reg.update,
+                                     report=completion)
             regions.extend(found)
             per_sequence.append({"modes": [("slip", "stick")[m] for m in prog.modes], "regions": len(found),
-                                 "seconds": round(time.perf_counter() - t0, 3)})
+                                 "seconds": round(time.perf_counter() - t0, 3), **completion})
             bar_seq.update(1)
             if log is not None:
                 log(f"sequence {index} {per_sequence[-1]['modes']}: {len(found)} regions "

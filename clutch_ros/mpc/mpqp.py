@@ -295,25 +295,32 @@ class _SequenceExplorer:
         return found
 
 
-def explore_sequence(prog: SequenceProgram, index: int, *, samples: int = 20000, rounds: int = 8,
-                     per_facet: int = 1, seed: int = 0, tick: Callable[[int], None] | None = None) -> list[CriticalRegion]:
+def explore_sequence(prog: SequenceProgram, index: int, *, samples: int = 20000, rounds: int = 40,
+                     per_facet: int = 1, seed: int = 0, tick: Callable[[int], None] | None = None,
+                     report: dict[str, float] | None = None) -> list[CriticalRegion]:
     """All critical regions of ``prog`` (sequence number ``index``) over the normalised box.
 
     ``samples`` random points per completion round (at most ``rounds`` rounds,
-    stopping at the first that finds no new active set) seed the exploration.
+    stopping at the first that finds no new region) seed the exploration.
     Every region found is then probed across each facet from ``per_facet``
     further points (:meth:`_SequenceExplorer.probe`), until no probe finds a new one.
+    ``report``, if given, receives the number of rounds and the share of the
+    last round's admissible samples whose active set was new (an estimate of
+    the volume still uncovered when the rounds ran out; 0 when they converged).
     """
     rng = np.random.default_rng(seed + 7919 * index)
     ex = _SequenceExplorer(prog, index)
     probed = 0
-    for _ in range(rounds):
+    used = 0
+    uncovered = 1.0
+    for used in range(1, rounds + 1):
         points = [th for th in rng.uniform(-1.0, 1.0, (samples, NTHETA)) if ex.admits(th)]
         new_seeds = []
         for th in points:
             active = ex.active_set(th)
             if active is not None and active not in ex.seen:
                 new_seeds.append(th)
+        uncovered = len(new_seeds) / max(len(points), 1)
         before = len(ex.regions)
         ex.explore(new_seeds, tick)
         while probed < len(ex.regions):
@@ -322,4 +329,7 @@ def explore_sequence(prog: SequenceProgram, index: int, *, samples: int = 20000,
             ex.explore(seeds, tick)
         if len(ex.regions) == before:
             break
+    if report is not None:
+        report["rounds"] = used
+        report["uncovered_share_of_last_round"] = round(uncovered, 6)
     return ex.regions
