@@ -120,3 +120,14 @@ def test_mismatched_hash_names_what_differs(small: tuple[Path, EmpcConfig], tmp_
     np.savez(copy, **contents)
     with pytest.raises(PartitionMismatchError, match="solver version"):
         ExplicitMpcController(DrivelineParams(), partition_file=str(copy))
+
+
+def test_packaged_partition_covers_the_box() -> None:
+    """The completion converged for every sequence, and random points almost never fall in a gap."""
+    ctrl = ExplicitMpcController(DrivelineParams())
+    for seq in ctrl.partition.header["sequences"]:
+        assert seq["uncovered_share_of_last_round"] == 0.0
+    cfg = ctrl.config
+    points = np.random.default_rng(99).uniform(cfg.parameter_min, cfg.parameter_max, (10000, 7))
+    gaps = sum(ctrl.locator.first_move(theta)[0] is None for theta in points)
+    assert gaps <= 10        # at most 0.1 % of the box volume
