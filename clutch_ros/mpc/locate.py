@@ -1,23 +1,30 @@
-"""Point location in an explicit MPC partition: a binary search tree over the regions' hyperplanes.
+"""Point location in an explicit MPC partition.
 
-Offline (:func:`build_search_tree`), the set of regions is split recursively
-by one of the hyperplanes that bound its regions, chosen among the most
-frequent ones as the split that leaves the smaller larger side. Each region
-goes to the side(s) it meets: a region bounded by the hyperplane lies on one
-side by construction; for the others, sample points of the region (its
-Chebyshev centre and facet centres) that fall on both sides prove a straddle,
-and otherwise one LP over the region decides. The recursion stops when one
-region is left or no hyperplane separates the rest (regions of different mode
-sequences that overlap).
+Two locators, neither of which loops over regions in Python:
 
-Online (:class:`PointLocator`), all hyperplanes of the tree are evaluated in
-one matrix-vector product, the descent is ``depth`` scalar comparisons, and
-the leaf's few regions are tested with one product over their stacked
-halfspaces. Among the regions that contain the point, the one with the smallest
-cost wins (ties to the lower sequence index, as in
-:func:`~clutch_ros.mpc.online.pick_cheapest`). There is no loop over regions.
+* :class:`ValueLocator`, for the infinity-norm cost (the default). Within one
+  mode sequence the LP value is convex and piecewise affine and each region's
+  affine cost supports it, so the region containing a point belongs to the
+  piece of largest value there: one vector-matrix product over the distinct
+  pieces of the admissible sequences, an ``argmax`` per sequence, and a
+  halfspace test of that piece's one to few regions. Warm-started from the
+  regions of the previous call.
+* :class:`PointLocator`, for the quadratic cost (whose value is not piecewise
+  affine): a binary search tree over the regions' hyperplanes, built offline by
+  :func:`build_search_tree`. The set of regions is split recursively by one of
+  the hyperplanes that bound them (or an axis-aligned plane), chosen as the
+  split that leaves the smaller larger side; a region goes to the side(s) it
+  meets, decided by its facets, its sample points, its bounding box or, failing
+  those, one LP. Online, the tree's hyperplanes are evaluated in one product,
+  the descent is scalar comparisons, and the leaf's regions are tested with one
+  product over their stacked halfspaces (bounding boxes first in large leaves).
+  Measured on the N = 2 infinity-norm partition, its leaves stay large (the
+  regions are thin slivers that most planes cut), which is why the infinity norm
+  uses the value function instead.
+
+Among the regions that contain the point, the one with the smallest cost wins,
+ties to the lower sequence index, as in :func:`~clutch_ros.mpc.online.pick_cheapest`.
 """
-
 from __future__ import annotations
 
 import dataclasses
