@@ -6,7 +6,6 @@ import dataclasses
 import datetime as dt
 import importlib
 import json
-import signal
 import sys
 import time
 from collections.abc import Sequence
@@ -15,12 +14,10 @@ from typing import Any, ClassVar
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
-from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException, ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.signals import SignalHandlerOptions
 
 from ..bag.layout import INFINITE_DURATION, default_qos_profile
 from ..bag.metadata import CONFIG_RECORD, RUN_RECORD, provenance
@@ -29,6 +26,7 @@ from ..params import ParameterError, ParamsBase, spec
 from ..topics import TOPICS
 from .parameter_watch import ParameterWatch
 from .ros_params import ParameterSet
+from .runner import run_node
 
 RECEIVE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
@@ -206,33 +204,17 @@ class RecorderNode(Node):
               flush=True)
 
 
+def _record(node: RecorderNode, executor: SingleThreadedExecutor) -> int:
+    while not node.finished():
+        executor.spin_once(timeout_sec=0.05)
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    args = [sys.argv[0]] + list(sys.argv[1:] if argv is None else argv)
     # rclpy's own handlers would shut the context down at once and drop what DDS still holds;
     # here a signal starts a short drain, then the bag is closed and rclpy shut down.
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    node: RecorderNode | None = None
-    code = 0
-    try:
-        node = RecorderNode()
-        signal.signal(signal.SIGINT, node.request_stop)
-        signal.signal(signal.SIGTERM, node.request_stop)
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        while not node.finished():
-            executor.spin_once(timeout_sec=0.05)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        code = 0
-    except (ParameterError, InvalidParameterValueException, InvalidParameterTypeException,
-            ParameterException) as exc:
-        print(f"recorder: {exc}", file=sys.stderr)
-        code = 2
-    finally:
-        if node is not None:
-            node.close()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+    return run_node(RecorderNode, argv, body=_record, stop_handler=lambda node: node.request_stop,
+                    close=RecorderNode.close)
 
 
 if __name__ == "__main__":

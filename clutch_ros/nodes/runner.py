@@ -6,12 +6,13 @@ import os
 import signal
 import sys
 from collections.abc import Callable, Sequence
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException, ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 
 from ..params import ParameterError
 
@@ -40,18 +41,27 @@ class StartupError(RuntimeError):
 
 def run_node(factory: Callable[[], N], argv: Sequence[str] | None,
              body: Callable[[N, SingleThreadedExecutor], int] | None = None, *,
-             priority: Callable[[N], int] | None = None) -> int:
+             priority: Callable[[N], int] | None = None,
+             stop_handler: Callable[[N], Callable[[int, Any], None]] | None = None,
+             close: Callable[[N], None] | None = None) -> int:
     """Initialise rclpy, build the node, spin it (or run ``body``), and shut down cleanly.
 
     A bad parameter at start-up ends the process with exit code 2 and one line
     naming the parameter, never a traceback. SIGINT ends it with exit code 0.
+    With ``stop_handler``, rclpy installs no signal handlers: SIGINT and SIGTERM
+    call the node's handler instead (the recorder drains before it closes), and
+    ``close`` runs before the node is destroyed.
     """
     args = [sys.argv[0]] + list(sys.argv[1:] if argv is None else argv)
-    rclpy.init(args=args)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO if stop_handler else SignalHandlerOptions.ALL)
     node: N | None = None
     code = 0
     try:
         node = factory()
+        if stop_handler is not None:
+            handler = stop_handler(node)
+            signal.signal(signal.SIGINT, handler)
+            signal.signal(signal.SIGTERM, handler)
         if priority is not None:
             raise_priority(node, priority(node))
         executor = SingleThreadedExecutor()
@@ -72,6 +82,8 @@ def run_node(factory: Callable[[], N], argv: Sequence[str] | None,
         # the second must not interrupt the clean-up.
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         if node is not None:
+            if close is not None:
+                close(node)
             node.destroy_node()
         rclpy.try_shutdown()
     return code
