@@ -29,6 +29,8 @@ class ControllerParams(ParamsBase):
     clamp_rate: float = spec(780.0, "rate at which the clutch demand ramps to full clamp after lock-up", unit="Nm/s", lo=0.0, hi=1e5)
     switch_clutch_rate: float = spec(780.0, "clutch demand rate limit while a strategy switch blends in", unit="Nm/s", lo=1.0, hi=1e5)
     switch_engine_rate: float = spec(1000.0, "engine request rate limit while a strategy switch blends in", unit="Nm/s", lo=1.0, hi=1e5)
+    thread_priority: int = spec(50, "SCHED_FIFO priority of the controller process (0 keeps the normal scheduler); "
+                                "ignored by headless runs", lo=0, hi=99)
     pwlq_gains_file: str = spec("", "PWLQ gains file from 'clutch_ros synthesize-pwlq'; empty for the packaged one")
     empc_file: str = spec("", "explicit MPC partition from 'clutch_ros build-empc'; empty for the packaged one")
 
