@@ -130,4 +130,4 @@ def test_packaged_partition_covers_the_box() -> None:
     cfg = ctrl.config
     points = np.random.default_rng(99).uniform(cfg.parameter_min, cfg.parameter_max, (10000, 7))
     gaps = sum(ctrl.locator.first_move(theta)[0] is None for theta in points)
-    assert gaps <= 10        # at most 0.1 % of the box volume
+    assert gaps <= 3         # at most 0.03 % of the box volume (none measured with this seed)

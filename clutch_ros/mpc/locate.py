@@ -41,6 +41,8 @@ from .partition import Partition
 __all__ = ["PointLocator", "ValueLocator", "Location", "SearchTree", "build_search_tree"]
 
 _INSIDE_TOL = 1e-9
+_VALUE_TOL = 1e-10
+"""Relative round-off under which two value pieces count as equal at a point."""
 _SIDE_TOL = 1e-9
 _PREFILTER = 24
 """Leaves with more regions than this test the bounding boxes first."""
@@ -498,16 +500,24 @@ class ValueLocator:
             if r < 0:
                 if values is None:
                     values = theta @ At + bt
-                g = lo + int(values[lo:hi].argmax())
-                regions, A, b, starts, single = self._groups[offset - lo + g]
-                if single:
-                    if (A @ theta - b).max() <= _INSIDE_TOL:
-                        r = regions[0]
-                else:
-                    inside = np.flatnonzero(np.maximum.reduceat(A @ theta - b, starts) <= _INSIDE_TOL)
-                    if inside.shape[0]:
-                        r = regions[int(inside[0])]
-                cost = float(values[g])
+                block = values[lo:hi]
+                g = int(block.argmax())
+                top = float(block[g])
+                # Pieces within round-off of the maximum are tried too, best first.
+                near = np.flatnonzero(block >= top - _VALUE_TOL * (1.0 + abs(top)))
+                order = near[np.argsort(-block[near])] if near.shape[0] > 1 else near
+                for g in order.tolist():
+                    regions, A, b, starts, single = self._groups[offset + g]
+                    if single:
+                        if (A @ theta - b).max() <= _INSIDE_TOL:
+                            r = regions[0]
+                    else:
+                        inside = np.flatnonzero(np.maximum.reduceat(A @ theta - b, starts) <= _INSIDE_TOL)
+                        if inside.shape[0]:
+                            r = regions[int(inside[0])]
+                    if r >= 0:
+                        cost = float(block[g])
+                        break
             if self.warm_start:
                 last[s] = r
             if r >= 0 and cost < best_cost - TIE_TOLERANCE * (1.0 + abs(cost)):
