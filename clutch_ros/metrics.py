@@ -51,13 +51,14 @@ Drive-shaft torque tracking
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.signal import savgol_filter
+from numpy.lib.stride_tricks import sliding_window_view
 
 from .params import RPM, DrivelineParams
 
@@ -173,7 +174,30 @@ def _smooth_derivative(time: ArrayLike, values: ArrayLike, *, window_s: float) -
     window = max(5, int(round(window_s / dt)) | 1)
     if a.size < window:
         return np.gradient(a, t)
-    return savgol_filter(a, window_length=window, polyorder=3, deriv=1, delta=dt, mode="interp")
+    centre, head, tail = _cubic_derivative_weights(window)
+    half = window // 2
+    out = np.empty_like(a)
+    out[half:a.size - half] = sliding_window_view(a, window) @ centre
+    out[:half] = head @ a[:window]
+    out[a.size - half:] = tail @ a[a.size - window:]
+    return out / dt
+
+
+@functools.lru_cache(maxsize=8)
+def _cubic_derivative_weights(window: int) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Savitzky-Golay weights of a cubic least-squares fit over ``window`` samples, per unit sample time.
+
+    With sample offsets ``k = -h .. h`` the fit is ``c = V^+ a`` for the
+    Vandermonde matrix ``V = [1, k, k^2, k^3]``; its derivative at offset ``k``
+    is ``[0, 1, 2k, 3k^2] c``. Returns the weights at the centre (interior
+    samples), and the matrices that give the first and last ``h`` samples from
+    the first and last window.
+    """
+    half = window // 2
+    k = np.arange(window, dtype=float) - half
+    fit = np.linalg.pinv(np.vander(k, 4, increasing=True))
+    derivative = np.column_stack([np.zeros(window), np.ones(window), 2.0 * k, 3.0 * k**2]) @ fit
+    return derivative[half], derivative[:half], derivative[half + 1:]
 
 
 def _count(trace: Any, name: str) -> int:

@@ -237,3 +237,14 @@ def test_stall_speed_from_the_plant_parameters_a_bag_recorded() -> None:
     recorded = RunTrace.from_columns({name: getattr(trace, name) for name in trace.array_fields()},
                                      metadata={"clutch_ros.run": {"parameters": {"/plant": {"stall_speed": 60.0}}}})
     assert launch_metrics(recorded)["stalled"] is True
+
+
+def test_jerk_equals_scipy_savitzky_golay_with_polynomial_edges() -> None:
+    from scipy.signal import savgol_filter
+
+    rng = np.random.default_rng(11)
+    time = np.arange(157) * DT
+    accel = np.cumsum(rng.normal(0.0, 0.1, time.size))
+    for window_s, samples in ((0.09, 9), (0.05, 5), (0.2, 21)):
+        expected = savgol_filter(accel, window_length=samples, polyorder=3, deriv=1, delta=DT, mode="interp")
+        np.testing.assert_allclose(jerk(time, accel, window_s=window_s), expected, rtol=1e-9, atol=1e-9)
