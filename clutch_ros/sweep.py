@@ -44,6 +44,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
+import functools
 import itertools
 import math
 import multiprocessing
@@ -263,6 +264,19 @@ def _split(point: Mapping[str, Any]) -> tuple[dict[str, dict[str, Any]], float |
     return groups, pedal
 
 
+def _params(cls: type, values: Mapping[str, Any]) -> Any:
+    """A validated parameter set, built once per distinct set of values in this process."""
+    try:
+        return _cached_params(cls, tuple(sorted(values.items())))
+    except TypeError:  # a value that cannot be a cache key (a list)
+        return cls.from_mapping(values)
+
+
+@functools.lru_cache(maxsize=64)
+def _cached_params(cls: type, items: tuple[tuple[str, Any], ...]) -> Any:
+    return cls.from_mapping(dict(items))
+
+
 def run_launch(point: Mapping[str, Any], duration: float) -> dict[str, Any]:
     """Simulate one launch of a study and return its parameters and metrics as one row.
 
@@ -277,8 +291,8 @@ def run_launch(point: Mapping[str, Any], duration: float) -> dict[str, Any]:
         groups, pedal = _split(point)
         plant = DrivelineParams.from_mapping(groups["plant"])
         design = design_parameters(plant).replace(**groups["design"]) if groups["design"] else None
-        settings = ControllerParams.from_mapping(groups["controller"])
-        reference = ReferenceParams.from_mapping(groups["reference"])
+        settings = _params(ControllerParams, groups["controller"])
+        reference = _params(ReferenceParams, groups["reference"])
         trace = simulate(controller=settings.strategy, plant=plant, reference=reference,
                          controller_params=settings, duration=duration, design=design, pedal=pedal, reuse=True)
         row.update(launch_metrics(trace))
