@@ -479,6 +479,14 @@ class ValueLocator:
     def in_box(self, theta: NDArray[np.float64]) -> bool:
         return bool((theta >= self._lo).all() and (theta <= self._hi).all())
 
+    def _in_group(self, g: int, theta: NDArray[np.float64]) -> int:
+        """The region of piece ``g`` that contains ``theta``, or -1."""
+        regions, A, b, starts, single = self._groups[g]
+        if single:
+            return regions[0] if (A @ theta - b).max() <= _INSIDE_TOL else -1
+        inside = np.flatnonzero(np.maximum.reduceat(A @ theta - b, starts) <= _INSIDE_TOL)
+        return regions[int(inside[0])] if inside.shape[0] else -1
+
     def locate(self, theta: NDArray[np.float64]) -> Location:
         """Region containing the physical parameter ``theta`` with the smallest cost, or region -1.
 
@@ -502,22 +510,18 @@ class ValueLocator:
                     values = theta @ At + bt
                 block = values[lo:hi]
                 g = int(block.argmax())
-                top = float(block[g])
-                # Pieces within round-off of the maximum are tried too, best first.
-                near = np.flatnonzero(block >= top - _VALUE_TOL * (1.0 + abs(top)))
-                order = near[np.argsort(-block[near])] if near.shape[0] > 1 else near
-                for g in order.tolist():
-                    regions, A, b, starts, single = self._groups[offset + g]
-                    if single:
-                        if (A @ theta - b).max() <= _INSIDE_TOL:
-                            r = regions[0]
-                    else:
-                        inside = np.flatnonzero(np.maximum.reduceat(A @ theta - b, starts) <= _INSIDE_TOL)
-                        if inside.shape[0]:
-                            r = regions[int(inside[0])]
-                    if r >= 0:
-                        cost = float(block[g])
-                        break
+                r = self._in_group(offset + g, theta)
+                if r < 0:
+                    # Pieces within round-off of the maximum (near-copies from neighbouring regions).
+                    top = float(block[g])
+                    near = np.flatnonzero(block >= top - _VALUE_TOL * (1.0 + abs(top)))
+                    for k in near[np.argsort(-block[near])].tolist():
+                        if k != g:
+                            r = self._in_group(offset + k, theta)
+                            if r >= 0:
+                                g = k
+                                break
+                cost = float(block[g])
             if self.warm_start:
                 last[s] = r
             if r >= 0 and cost < best_cost - TIE_TOLERANCE * (1.0 + abs(cost)):
