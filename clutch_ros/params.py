@@ -215,11 +215,12 @@ class DrivelineParams(ParamsBase):
     engine_torque_max: float = spec(130.0, "peak engine torque", unit="Nm", lo=1.0, hi=2000.0)
     engine_torque_min: float = spec(-15.0, "engine drag torque at closed throttle", unit="Nm", lo=-500.0, hi=0.0)
     engine_curve_speed: tuple[float, ...] = spec(
-        (52.36, 73.30, 104.72, 209.44, 366.52, 575.96, 680.68),
-        "engine speeds of the full-load curve (500 to 6500 rpm)", unit="rad/s", lo=0.0, hi=2000.0)
+        (52.36, 73.30, 104.72, 209.44, 366.52, 575.96, 680.68, 733.04),
+        "engine speeds of the full-load curve (500 to 7000 rpm)", unit="rad/s", lo=0.0, hi=2000.0)
     engine_curve_factor: tuple[float, ...] = spec(
-        (0.6, 0.78, 0.95, 1.0, 1.0, 0.9, 0.75),
-        "full-load torque as a fraction of the peak, at engine_curve_speed", unit="", lo=0.0, hi=1.0)
+        (0.6, 0.78, 0.95, 1.0, 1.0, 0.9, 0.75, 0.0),
+        "full-load torque as a fraction of the peak, at engine_curve_speed; the last point, zero at "
+        "7000 rpm, is the rev limiter's fuel cut", unit="", lo=0.0, hi=1.0)
     idle_speed: float = spec(800 * RPM, "idle speed the engine governor holds", unit="rad/s", lo=10.0, hi=300.0)
     idle_gain: float = spec(2.0, "proportional gain of the idle governor", unit="Nm s/rad", lo=0.0, hi=100.0)
     stall_speed: float = spec(500 * RPM, "engine speed below which the engine stalls", unit="rad/s", lo=0.0, hi=200.0)

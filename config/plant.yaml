@@ -20,8 +20,8 @@
     clutch_actuator_tau: 0.02
     engine_torque_max: 130.0
     engine_torque_min: -15.0
-    engine_curve_speed: [52.36, 73.3, 104.72, 209.44, 366.52, 575.96, 680.68]
-    engine_curve_factor: [0.6, 0.78, 0.95, 1.0, 1.0, 0.9, 0.75]
+    engine_curve_speed: [52.36, 73.3, 104.72, 209.44, 366.52, 575.96, 680.68, 733.04]
+    engine_curve_factor: [0.6, 0.78, 0.95, 1.0, 1.0, 0.9, 0.75, 0.0]
     idle_speed: 83.7758040957278
     idle_gain: 2.0
     stall_speed: 52.35987755982988
