@@ -11,6 +11,7 @@ TABLES = [
     ("plant: physics (also read by reference and controller as the nominal model)", "clutch_ros.params", "DrivelineParams"),
     ("plant: node", "clutch_ros.params", "PlantNodeParams"),
     ("controller", "clutch_ros.control.supervisor", "ControllerParams"),
+    ("controller: PI tuning (strategy pi)", "clutch_ros.control.pi", "PiParams"),
     ("reference", "clutch_ros.reference", "ReferenceParams"),
     ("recorder", "clutch_ros.nodes.recorder", "RecorderParams"),
 ]

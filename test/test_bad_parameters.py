@@ -9,6 +9,7 @@ import pytest
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException, ParameterException
 from rclpy.parameter import Parameter
 
+from clutch_ros.control.pi import PiParams
 from clutch_ros.control.supervisor import ControllerParams
 from clutch_ros.nodes.runner import StartupError
 from clutch_ros.params import DrivelineParams, ParameterError, PlantNodeParams
@@ -25,7 +26,7 @@ def _node_classes() -> dict[str, tuple[type, list[type]]]:
 
     return {
         "plant": (PlantNode, [DrivelineParams, PlantNodeParams]),
-        "controller": (ControllerNode, [DrivelineParams, ControllerParams]),
+        "controller": (ControllerNode, [DrivelineParams, ControllerParams, PiParams]),
         "reference": (ReferenceNode, [DrivelineParams, ReferenceParams]),
         "recorder": (RecorderNode, [RecorderParams]),
     }

@@ -121,3 +121,18 @@ def test_live_switch_is_bumpless_logged_and_every_state_answered_once(nodes, ros
     steps = np.abs(np.diff(commands[k - 1:k + 30], axis=0))
     assert np.all(steps[:, 0] <= 7.8 + 1e-9), steps[:, 0].max()   # 780 Nm/s at 100 Hz
     assert np.all(steps[:, 1] <= 10.0 + 1e-9), steps[:, 1].max()  # 1000 Nm/s at 100 Hz
+
+
+def test_pi_tuning_parameters_reach_the_controller_and_retune_it_live(ros_peer):
+    from clutch_ros.nodes.controller import ControllerNode
+
+    node = ControllerNode(context=ros_peer.context, parameter_overrides=[
+        Parameter("strategy", value="pi"), Parameter("pi_speed_kp", value=3.0)])
+    try:
+        assert node.supervisor.controller.params.pi_speed_kp == 3.0
+        assert node.set_parameters([Parameter("pi_speed_ki", value=4.0)])[0].successful
+        assert node.supervisor.controller.params.pi_speed_ki == 4.0
+        assert node.supervisor.controller.params.pi_speed_kp == 3.0
+        assert node.switches == 1
+    finally:
+        node.destroy_node()

@@ -12,9 +12,11 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from ..control.base import Controller, UnknownStrategyError, make_controller
+from ..control.pi import PiParams
 from ..control.supervisor import ControllerParams, Supervisor
 from ..failsafe import StampFilter
 from ..params import DrivelineParams, ParameterError
+from ..sim import controller_options
 from ..signals import Measurement, ReferenceSample
 from . import messages
 from .ros_params import ParameterSet
@@ -30,6 +32,7 @@ class ControllerNode(Node):
         super().__init__("controller", **node_options)
         self.physics = ParameterSet(self, DrivelineParams)
         self.settings = ParameterSet(self, ControllerParams, check=self._check, on_change=self._changed)
+        self.pi_params = ParameterSet(self, PiParams, on_change=self._pi_changed)
         self._candidate: Controller | None = None
         try:
             controller = self._build(self.settings.values)
@@ -55,14 +58,16 @@ class ControllerNode(Node):
         self.get_logger().info(f"strategy {self.strategy!r}")
 
     # -- strategy switching ----------------------------------------------------------
-    def _build(self, values: ControllerParams, strategy: str | None = None) -> Controller:
-        name = strategy or values.strategy
-        options: dict[str, Any] = {}
-        if name.startswith("pwlq") and values.pwlq_gains_file:
-            options["gains_file"] = values.pwlq_gains_file
-        if name in ("empc",) and values.empc_file:
-            options["partition_file"] = values.empc_file
-        return make_controller(name, self.physics.values, options)
+    def _build(self, values: ControllerParams, pi: PiParams | None = None) -> Controller:
+        extra = (pi or self.pi_params.values).to_dict() if values.strategy == "pi" else None
+        return make_controller(values.strategy, self.physics.values,
+                               controller_options(values.strategy, values, extra))
+
+    def _pi_changed(self, values: PiParams, changed: set[str]) -> None:
+        if self.strategy == "pi":
+            self.supervisor.switch(self._build(self.settings.values, values))
+            self.switches += 1
+            self.get_logger().info(f"PI retuned ({', '.join(sorted(changed))})")
 
     def _check(self, values: ControllerParams, changed: set[str]) -> None:
         """Build the new controller while validating, so a failure becomes the refusal's reason."""
