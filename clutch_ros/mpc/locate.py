@@ -510,18 +510,24 @@ class ValueLocator:
                     values = theta @ At + bt
                 block = values[lo:hi]
                 g = int(block.argmax())
-                r = self._in_group(offset + g, theta)
-                if r < 0:
+                top = float(block[g])
+                regions, A, b, starts, single = self._groups[offset + g]
+                if single:
+                    r = regions[0] if (A @ theta - b).max() <= _INSIDE_TOL else -1
+                else:
+                    r = self._in_group(offset + g, theta)
+                floor = top - _VALUE_TOL * (1.0 + abs(top))
+                if r < 0 and np.count_nonzero(block >= floor) > 1:
                     # Pieces within round-off of the maximum (near-copies from neighbouring regions).
-                    top = float(block[g])
-                    near = np.flatnonzero(block >= top - _VALUE_TOL * (1.0 + abs(top)))
+                    near = np.flatnonzero(block >= floor)
                     for k in near[np.argsort(-block[near])].tolist():
                         if k != g:
                             r = self._in_group(offset + k, theta)
                             if r >= 0:
                                 g = k
+                                top = float(block[k])
                                 break
-                cost = float(block[g])
+                cost = top
             if self.warm_start:
                 last[s] = r
             if r >= 0 and cost < best_cost - TIE_TOLERANCE * (1.0 + abs(cost)):
