@@ -254,6 +254,12 @@ class OnlineMpcController(_LaunchMpc):
         super().__init__(plant, config, engine_lag_compensation)
         self.solver = OnlineSolver(self.problem, backend=solver)
 
+    def reset(self) -> None:
+        super().reset()
+        solver = getattr(self, "solver", None)
+        if solver is not None:
+            solver.reset()
+
     def step(self, y: Measurement, ref: ReferenceSample) -> ControlOutput:
         theta = self.parameter(y, ref)
         if not self.in_box(theta):

@@ -71,6 +71,9 @@ class _DaqpSequence:
         self.lower = np.full(prog.G.shape[0], -_INF)
         self.sense = np.zeros(prog.G.shape[0], dtype=np.int32)
 
+    def reset(self) -> None:
+        self.sense[:] = 0
+
     def solve(self, th: NDArray[np.float64]) -> tuple[NDArray[np.float64] | None, float]:
         p = self.prog
         f = p.f + p.F @ th
@@ -111,6 +114,9 @@ class _HighsSequence:
         self.rows = np.arange(m, dtype=np.int32)
         self.lower = np.full(m, -inf)
 
+    def reset(self) -> None:
+        self.highs.clearSolver()
+
     def solve(self, th: NDArray[np.float64]) -> tuple[NDArray[np.float64] | None, float]:
         p = self.prog
         upper = p.w + p.S @ th
@@ -140,6 +146,11 @@ class OnlineSolver:
         self.backend = backend
         cls = _DaqpSequence if backend == "daqp" else _HighsSequence
         self._solvers = [cls(p) for p in problem.sequences]
+
+    def reset(self) -> None:
+        """Forget the warm starts (active sets, simplex bases) of previous calls."""
+        for s in self._solvers:
+            s.reset()
 
     def solve_normalised(self, th: NDArray[np.float64]) -> OnlineSolution:
         """Solve at the normalised parameter ``th``."""
