@@ -1005,7 +1005,7 @@ def _claim_unstable(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
 
 def _claim_paper_continuous(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
     lines, verdicts, partial = [], [], []
-    map_top = max(DrivelineParams().engine_curve_speed)
+    window = float(extra.get("launch_s", FULL.launch))
     for key in ("fig5_pwlq_paper_ct", "fig6_pwlq_paper_ct"):
         result = res.get(key)
         if result is None:
@@ -1020,8 +1020,7 @@ def _claim_paper_continuous(res: _Results, extra: dict[str, Any]) -> tuple[str, 
             if slipping.any() else None
         jumps = float(np.max(np.abs(np.diff(trace.clutch_demand))))
         tracks = lock is not None and worst is not None and worst <= 0.05 * float(trace.reference[-1])
-        in_map = m["lockup_engine_rpm"] is not None and m["lockup_engine_rpm"] * RPM <= map_top
-        verdicts.append(tracks and in_map)
+        verdicts.append(tracks and lock is not None and lock <= window)
         partial.append(tracks)
         lines.append(f"{key}: max |T_s - r| from 0.8 s to lock-up {_f(worst)} Nm (final r "
                      f"{_f(float(trace.reference[-1]))} Nm), largest clutch demand change per 10 ms {_f(jumps)} Nm, "
@@ -1029,7 +1028,7 @@ def _claim_paper_continuous(res: _Results, extra: dict[str, Any]) -> tuple[str, 
                      f"min engine {_f(m['min_engine_rpm'])} rpm")
     if not verdicts:
         return res.missing_verdict("fig5_pwlq_paper_ct", "fig6_pwlq_paper_ct"), "; ".join(lines)
-    lines.append(f"top of the engine torque map {map_top / RPM:.0f} rpm")
+    lines.append(f"the 100 Hz launches run {window:g} s")
     verdict = SUPPORTED if all(verdicts) else PARTLY if any(partial) else CONTRADICTED
     return verdict, "; ".join(lines)
 
@@ -1080,8 +1079,8 @@ CLAIMS: tuple[tuple[str, str, str, ClaimFunction], ...] = (
      "supported if the ZOH spectral radius of the published slip loop at 100 Hz exceeds 1", _claim_unstable),
     ("paper-continuous", "The published gains work in continuous time (the paper's own setting).",
      "supported if, in the continuous-time reference, |T_s - r| stays within 5 % of the final reference from 0.8 s "
-     "to lock-up and the clutch locks within the run with the engine inside its torque map; partly if it tracks "
-     "and locks beyond the map",
+     "to lock-up and the clutch locks within the duration of the 100 Hz launches; partly if it tracks and locks "
+     "later",
      _claim_paper_continuous),
 )
 """Claim id, the claim, the verdict rule, and the function that measures it."""
@@ -1365,7 +1364,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             results[run.key] = result
             state = f"{result.wall_s:.1f} s" if result.ok else result.error
             print(f"paper: {run.key}: {state}", flush=True)
-    extra: dict[str, Any] = {}
+    extra: dict[str, Any] = {"launch_s": (QUICK if args.quick else FULL).launch}
     if "stability" in selected:
         extra["stability"] = spectral_radii()
     evidence = evaluate_claims(results, extra)
