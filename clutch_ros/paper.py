@@ -681,12 +681,16 @@ def _demand_at_limits(trace: RunTrace, plant: DrivelineParams) -> float:
 
 
 def _launch_summary(res: _Results, key: str) -> str:
-    m = res.get(key).metrics  # type: ignore[union-attr]
+    result = res.get(key)
+    assert result is not None and result.trace is not None
+    m = result.metrics
+    top = float(np.max(result.trace.engine_speed)) / RPM
     return (f"{key}: lock-up {_t(m['lockup_time_s'])}, max |jerk| {_f(m['max_abs_jerk_mps3'])} m/s^3, "
             f"post-lock min jerk {_f(m['post_lock_min_jerk_mps3'])} m/s^3, T_s tracking RMS "
             f"{_f(m['ts_tracking_rms_Nm'])} Nm ({_pct(m['ts_tracking_rms_rel'])} "
             f"of r after lock-up + 0.2 s), peak T_c {_f(m['max_clutch_torque_Nm'])} Nm, "
-            f"min engine {_f(m['min_engine_rpm'])} rpm")
+            f"engine {_f(m['min_engine_rpm'])} to {_f(top)} rpm (full-load curve ends at "
+            f"{max(result.run.plant.engine_curve_speed) / RPM:.0f} rpm)")
 
 
 def _smooth(m: Mapping[str, Any]) -> bool:
