@@ -120,12 +120,15 @@ class StampFilter:
 
     A stamp must lie on the sample grid, be newer than the last accepted one,
     and be at most ``max_jump_ns`` ahead of it, unless nothing was accepted for
-    ``resync_ns`` of wall time (then any grid stamp starts a new sequence). This
+    ``resync_ns`` of wall time (then any grid stamp starts a new sequence); a
+    stamp at most ``reorder_ns`` behind the newest is accepted too. This
     keeps a stray publisher with wild stamps from hijacking the time line.
     """
 
-    def __init__(self, sample_ns: int, *, max_jump_ns: int = 1_000_000_000, resync_ns: int = 1_000_000_000) -> None:
+    def __init__(self, sample_ns: int, *, max_jump_ns: int = 1_000_000_000, resync_ns: int = 1_000_000_000,
+                 reorder_ns: int = 0) -> None:
         self.sample_ns = int(sample_ns)
+        self.reorder_ns = int(reorder_ns)
         self.max_jump_ns = int(max_jump_ns)
         self.resync_ns = int(resync_ns)
         self.last_ns: int | None = None
@@ -138,8 +141,10 @@ class StampFilter:
         if stamp_ns < 0 or stamp_ns % self.sample_ns:
             reason = f"stamp {stamp_ns} is not on the {self.sample_ns} ns sample grid"
         elif self.last_ns is not None and now_ns - self.accepted_at_ns < self.resync_ns:
-            if stamp_ns < self.last_ns or (stamp_ns == self.last_ns and not allow_equal):
+            if stamp_ns < self.last_ns - self.reorder_ns or (stamp_ns == self.last_ns and not allow_equal):
                 reason = f"stamp {stamp_ns} is older than {self.last_ns}"
+            elif stamp_ns < self.last_ns:
+                return ""  # a little behind: accepted, the time line stays where it is
             elif stamp_ns - self.last_ns > self.max_jump_ns:
                 reason = f"stamp {stamp_ns} jumps more than {self.max_jump_ns * 1e-9:g} s ahead of {self.last_ns}"
         if reason:

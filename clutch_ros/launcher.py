@@ -26,6 +26,7 @@ import yaml
 from . import __version__
 from .control.base import strategy_names
 from .params import RPM
+from .topics import TOPICS
 
 NODE_ORDER = ("recorder", "reference", "controller", "plant")
 """Start order; the stop order is the reverse, with the plant ending by itself."""
@@ -88,7 +89,10 @@ def node_arguments(args: argparse.Namespace, bag: Path, config: dict[str, object
     controller = ["-p", f"strategy:={'pwlq' if open_loop else args.controller}"]
     # Overrides are parsed as YAML: quote the JSON so it stays one string.
     quoted = yaml.safe_dump(json.dumps(config), default_style="'", width=1 << 20).strip().removesuffix("...").strip()
-    recorder = ["-p", f"bag:={bag}", "-p", f"run_config:={quoted}"]
+    ready = [t.name for t in TOPICS if t.publisher in ("controller", "reference")
+             and not (open_loop and t.publisher == "controller")]
+    recorder = ["-p", f"bag:={bag}", "-p", f"run_config:={quoted}",
+                "-p", "ready_topics:=[" + ",".join(f"'{t}'" for t in ready) + "]"]
     commands = {
         "recorder": recorder,
         "reference": [],
@@ -171,6 +175,19 @@ def wait_for_graph(env: dict[str, str], expected: Sequence[str], stack: Stack, t
         rclpy.shutdown(context=context)
 
 
+def wait_for_log(stack: Stack, name: str, text: str, timeout: float) -> None:
+    """Wait until node ``name`` has logged ``text``: the recorder says so once it sees every publisher."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if text in stack.tail(name, lines=200):
+            return
+        failed = stack.failed()
+        if failed:
+            raise LaunchError(_failure_text(stack, failed))
+        time.sleep(0.05)
+    raise LaunchError(f"node '{name}' did not log {text!r} within {timeout:.0f} s")
+
+
 def _failure_text(stack: Stack, failed: list[tuple[str, int]]) -> str:
     parts = []
     for name, code in failed:
@@ -200,6 +217,7 @@ def run(args: argparse.Namespace) -> int:
         for name in others:
             stack.start(name, commands[name])
         wait_for_graph(env, others, stack, timeout=60.0)
+        wait_for_log(stack, "recorder", "ready:", timeout=60.0)
         stack.start("plant", commands["plant"])
         plant = stack.procs["plant"]
         while plant.poll() is None:

@@ -85,13 +85,18 @@ def test_explicit_mpc_through_the_nodes_locks_holds_its_constraints_and_matches_
     assert empc["infeasible_steps"] == 0 and empc["fallback_steps"] == 0, empc
     dt = config.sample_time
     slipping = ~e_trace.locked
-    demand = np.column_stack([e_trace.clutch_demand, e_trace.engine_request])
+    # The clutch demand is the planned clutch input; the engine request carries the engine-lag
+    # compensation on top of the planned engine torque, so it is held to the engine's limits.
     assert np.all(e_trace.engine_speed >= config.engine_speed_min - 1e-6)
-    assert np.all(demand >= np.array(config.input_min) - 1e-9)
-    assert np.all(demand <= np.array(config.input_max) + 1e-9)
-    moves = np.diff(demand, axis=0)[slipping[1:]]
-    assert np.all(moves >= np.array(config.input_rate_min) * dt - 1e-6)
-    assert np.all(moves <= np.array(config.input_rate_max) * dt + 1e-6)
+    assert np.all(e_trace.clutch_demand >= config.input_min[0] - 1e-9)
+    assert np.all(e_trace.clutch_demand <= config.input_max[0] + 1e-9)
+    moves = np.diff(e_trace.clutch_demand)[slipping[1:]]
+    assert np.all(moves >= config.input_rate_min[0] * dt - 1e-6)
+    assert np.all(moves <= config.input_rate_max[0] * dt + 1e-6)
+    plant = DrivelineParams()
+    limits = np.array([plant.engine_torque_limit(w) for w in e_trace.engine_speed])
+    assert np.all(e_trace.engine_request >= plant.engine_torque_min - 1e-9)
+    assert np.all(e_trace.engine_request <= limits + 1e-9)
     for field in ("clutch_demand", "engine_request", "engine_speed", "shaft_torque"):
         np.testing.assert_allclose(getattr(e_trace, field), getattr(m_trace, field), rtol=0, atol=1e-6,
                                    err_msg=field)

@@ -51,3 +51,18 @@ def test_guard_counts_out_of_order_duplicate_future_and_garbage_commands():
     assert guard.rejected_total == 4
     assert guard.rejected == {"old or duplicate stamp": 2, "future stamp": 1, "non-finite": 1}
     assert guard.latest == Command(1.0, 1.0)
+
+
+def test_stamp_filter_rejects_off_grid_old_and_far_stamps_and_tolerates_a_little_reordering():
+    from clutch_ros.failsafe import StampFilter
+
+    f = StampFilter(10 * MS, reorder_ns=10 * MS)
+    assert f.check(0, now_ns=0) == ""
+    assert f.check(20 * MS, now_ns=1) == ""
+    assert f.check(10 * MS, now_ns=2) == ""          # one sample behind: tolerated
+    assert f.last_ns == 20 * MS
+    assert "older" in f.check(0, now_ns=3)           # two behind: refused
+    assert "grid" in f.check(25 * MS, now_ns=4)
+    assert "jumps" in f.check(5_000 * MS, now_ns=5)
+    assert f.check(5_000 * MS, now_ns=5 + 2_000 * MS) == ""  # after a second without input: a new time line
+    assert f.rejected == 3

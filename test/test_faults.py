@@ -102,6 +102,13 @@ def test_killed_controller_trips_the_failsafe_and_a_restarted_one_takes_over(nod
     assert [s for s, _ in topics["/clock"]] == state_stamps
 
 
+def controlled(log: str) -> bool:
+    """The plant log shows commands arriving: no fail-safe yet, or valid commands after the last one."""
+    if "fail-safe opens the clutch" not in log:
+        return "launch starts" in log
+    return log.rfind("valid commands again") > log.rfind("fail-safe opens the clutch")
+
+
 def _netns_available() -> str:
     if os.geteuid() != 0 or shutil.which("ip") is None:
         return "network namespaces need root and iproute2"
@@ -168,7 +175,11 @@ def test_plant_and_controller_on_two_hosts_survive_a_cut_link(tmp_path):
         while "launch starts" not in logs["plant"].read_text():
             assert plant.poll() is None and time.monotonic() < end, logs["plant"].read_text()
             time.sleep(0.05)
-        time.sleep(2.5)
+        # Discovery across the hosts can take a moment: cut only once control runs over the link.
+        while not controlled(logs["plant"].read_text()):
+            assert plant.poll() is None and time.monotonic() < end, logs["plant"].read_text()
+            time.sleep(0.05)
+        time.sleep(1.5)
         hosts.link(up=False)
         time.sleep(1.5)
         hosts.link(up=True)
@@ -188,12 +199,16 @@ def test_plant_and_controller_on_two_hosts_survive_a_cut_link(tmp_path):
     stamps, status = plant_status(topics)
     failsafe = np.array([s["failsafe"] == "true" for s in status])
     assert int(status[-1]["failsafe_events"]) >= 1
-    commands = command_stamps(topics)
-    started = commands[0]
-    # Control ran over the link before the cut, the fail-safe acted during it, control resumed after it.
-    assert not failsafe[(stamps > started + 200_000_000) & (stamps < started + 2_000_000_000)].any()
-    # The fail-safe intervals after control started: the cut is the long one.
-    after = stamps > started + 200_000_000
+    # Control ran over the link before the cut (from the first sample without the fail-safe after
+    # the start-up one), the fail-safe acted during the cut, and control resumed after it.
+    first_failsafe = np.flatnonzero(failsafe)[0]
+    if stamps[first_failsafe] < 200_000_000:  # commands still on their way at the start
+        first_failsafe += np.flatnonzero(~failsafe[first_failsafe:])[0]
+    else:
+        first_failsafe = 0
+    started = stamps[first_failsafe]
+    assert not failsafe[(stamps >= started) & (stamps < started + 1_000_000_000)].any()
+    after = stamps > started
     edges = np.flatnonzero(np.diff(np.concatenate(([0], (failsafe & after).astype(int), [0]))))
     intervals = [(stamps[a], stamps[b - 1]) for a, b in zip(edges[::2], edges[1::2])]
     cut_start, cut_end = max(intervals, key=lambda iv: iv[1] - iv[0])

@@ -46,7 +46,8 @@ class ControllerNode(Node):
         self.launch = 0
         sample_ns = round(self.physics.values.sample_time * 1e9)
         self.state_stamps = StampFilter(sample_ns)
-        self.reference_stamps = StampFilter(sample_ns)
+        # References come one sample ahead and may be offered again: allow a sample of reordering.
+        self.reference_stamps = StampFilter(sample_ns, reorder_ns=sample_ns)
         self.references: OrderedDict[int, ReferenceSample] = OrderedDict()
         self.pending: OrderedDict[int, Measurement] = OrderedDict()
         self.pub_command = self.create_publisher(JointState, "/clutch/command", messages.DATA_QOS)
@@ -104,7 +105,7 @@ class ControllerNode(Node):
     def _on_reference(self, msg: JointState) -> None:
         ref, reason = messages.reference(msg)
         if ref is not None:
-            reason = self.reference_stamps.check(ref.stamp_ns, time.monotonic_ns())
+            reason = self.reference_stamps.check(ref.stamp_ns, time.monotonic_ns(), allow_equal=True)
         if reason:
             self._reject(reason)
             return

@@ -82,10 +82,19 @@ class RecorderNode(Node):
         self.declare_parameter("topics", Parameter.Type.STRING_ARRAY, ParameterDescriptor(
             type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True,
             description="topics to add ('/name' or '/name:pkg/msg/Type') or to leave out ('-/name')"))
+        self.declare_parameter("ready_topics", Parameter.Type.STRING_ARRAY, ParameterDescriptor(
+            type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True,
+            description="topics whose publishers the recorder must see before it logs 'ready' "
+                        "(the launcher starts the plant only then)"))
         try:
             extra = list(self.get_parameter("topics").value or [])
         except rclpy.exceptions.ParameterUninitializedException:
             extra = []
+        try:
+            self.ready_topics = list(self.get_parameter("ready_topics").value or [])
+        except rclpy.exceptions.ParameterUninitializedException:
+            self.ready_topics = []
+        self.ready = False
         self.wanted: dict[str, str] = {t.name: t.type for t in TOPICS}
         for entry in extra:
             name, _, type_name = entry.partition(":")
@@ -115,6 +124,7 @@ class RecorderNode(Node):
         self.watch = ParameterWatch(self) if s.query_parameters else None
         self.create_timer(0.1, self._tick)
         self.create_timer(0.5, self._discover)
+        self.create_timer(0.05, self._check_ready)
         self.get_logger().info(f"recording {len(self.wanted)} topics to {path}")
 
     # -- subscriptions ------------------------------------------------------------------
@@ -159,6 +169,14 @@ class RecorderNode(Node):
     def _tick(self) -> None:
         if not self.closed:
             self.writer.maybe_flush()
+
+    def _check_ready(self) -> None:
+        """Log 'ready' once this node's own graph shows a publisher on every ready topic."""
+        if self.ready or self.closed:
+            return
+        if all(self.count_publishers(topic) > 0 for topic in self.ready_topics):
+            self.ready = True
+            self.get_logger().info(f"ready: publishers seen on {', '.join(self.ready_topics) or 'no required topic'}")
 
     def _discover(self) -> None:
         if self.closed or self.stop_at is not None:

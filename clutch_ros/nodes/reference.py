@@ -17,6 +17,7 @@ from std_msgs.msg import Float64
 from ..failsafe import StampFilter
 from ..params import DrivelineParams
 from ..reference import ReferenceGenerator, ReferenceParams
+from ..signals import ReferenceSample
 from . import messages
 from .ros_params import ParameterSet
 from .runner import run_node
@@ -36,6 +37,8 @@ class ReferenceNode(Node):
         self.origin_ns = 0
         self.last_ns: int | None = None
         self.clock_stamps = StampFilter(self.dt_ns)
+        self.last_clock_ns: int | None = None
+        self.sent: dict[int, ReferenceSample] = {}
         self._rebuild()
         self.pub = self.create_publisher(JointState, "/driveline/reference", messages.DATA_QOS)
         self.create_subscription(Clock, "/clock", self._on_clock, messages.DATA_QOS)
@@ -72,11 +75,20 @@ class ReferenceNode(Node):
             self.get_logger().warning(f"rejected clock: {reason} ({self.rejected} rejected inputs so far)",
                                       throttle_duration_sec=1.0)
             return
+        # The same clock again means the plant offers that sample again (a lock-step
+        # start): publish both references again, for subscribers that missed them.
+        again = now == self.last_clock_ns
+        self.last_clock_ns = now
         for stamp in (now, now + self.dt_ns):
             if self.last_ns is None or stamp > self.last_ns:
                 ref = self.generator.sample(stamp - self.origin_ns, pedal=self.pedal)
-                self.pub.publish(messages.reference_msg(dataclasses.replace(ref, stamp_ns=stamp)))
+                self.sent[stamp] = dataclasses.replace(ref, stamp_ns=stamp)
                 self.last_ns = stamp
+            elif not (again and stamp in self.sent):
+                continue
+            self.pub.publish(messages.reference_msg(self.sent[stamp]))
+        for old in [k for k in self.sent if k < now]:
+            del self.sent[old]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
