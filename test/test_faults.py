@@ -120,6 +120,25 @@ def _netns_available() -> str:
     return ""
 
 
+UDP_ONLY_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <transport_descriptors>
+    <transport_descriptor>
+      <transport_id>udp_only</transport_id>
+      <type>UDPv4</type>
+    </transport_descriptor>
+  </transport_descriptors>
+  <participant profile_name="udp_only" is_default_profile="true">
+    <rtps>
+      <userTransports><transport_id>udp_only</transport_id></userTransports>
+      <useBuiltinTransports>false</useBuiltinTransports>
+    </rtps>
+  </participant>
+</profiles>
+"""
+"""A Fast DDS profile with UDPv4 as the only transport: what two real hosts have between them."""
+
+
 class TwoHosts:
     """Two network namespaces joined by a veth pair, with private addresses of their own."""
 
@@ -153,12 +172,21 @@ def test_plant_and_controller_on_two_hosts_survive_a_cut_link(tmp_path):
     procs: list[subprocess.Popen[bytes]] = []
     logs: dict[str, Path] = {}
 
+    profile = tmp_path / "udp_only.xml"
+    profile.write_text(UDP_ONLY_PROFILE)
+
     def start(ns: str, peer: str, name: str, *args: str) -> subprocess.Popen[bytes]:
         env = os.environ.copy()
-        # Different hosts: no shared memory between them, discovery by unicast to the peer host.
-        env.update(ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET", ROS_STATIC_PEERS=peer, FASTDDS_BUILTIN_TRANSPORTS="UDPv4")
+        # Different hosts: no shared memory between them (both namespaces see the same
+        # /dev/shm), discovery by unicast to the peer host.
+        env.update(ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET", ROS_STATIC_PEERS=peer, FASTDDS_BUILTIN_TRANSPORTS="UDPv4",
+                   FASTRTPS_DEFAULT_PROFILES_FILE=str(profile))
         logs[name] = tmp_path / f"{name}.log"
-        proc = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", "clutch_ros", *args],
+        # Each host also gets a /dev/shm of its own (ip netns exec runs in a new mount namespace),
+        # so no shared-memory transport can bypass the link.
+        proc = subprocess.Popen(["ip", "netns", "exec", ns, "sh", "-c",
+                                 'mount -t tmpfs tmpfs /dev/shm && exec "$0" "$@"',
+                                 sys.executable, "-m", "clutch_ros", *args],
                                 stdout=open(logs[name], "w"), stderr=subprocess.STDOUT, env=env, start_new_session=True)
         procs.append(proc)
         return proc
@@ -213,7 +241,9 @@ def test_plant_and_controller_on_two_hosts_survive_a_cut_link(tmp_path):
     intervals = [(stamps[a], stamps[b - 1]) for a, b in zip(edges[::2], edges[1::2])]
     cut_start, cut_end = max(intervals, key=lambda iv: iv[1] - iv[0])
     outage = (cut_end - cut_start) * 1e-9
-    assert 1.0 < outage < 1.5 + 3.0, outage
+    # Reliable topics repair the gap on the writers' heartbeat (Fast DDS default period 3 s)
+    # and work through the queued samples, so control resumes seconds after the link is back.
+    assert 1.0 < outage < 1.5 + 8.0, outage
     assert stamps[-1] - cut_end > 2_000_000_000, "control must resume well before the end"
     resumed = stamps > cut_end
     assert failsafe[resumed].mean() < 0.05, "after the link is back, control holds"

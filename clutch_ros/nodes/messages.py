@@ -13,9 +13,10 @@ from sensor_msgs.msg import JointState
 from ..signals import Command, Measurement, ReferenceSample
 from ..topics import JOINTS, REFERENCE_FIELDS
 
-DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
+DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-"""QoS of every clutch_ros data topic: reliable, so a lock-step run loses nothing."""
+"""QoS of every clutch_ros data topic: reliable, with history for a recorder that falls 1000
+samples behind a lock-step run, so a launch loses nothing."""
 
 
 SPEED_LIMIT = 2000.0

@@ -9,6 +9,7 @@ from typing import Any
 
 from geometry_msgs.msg import AccelStamped, TwistStamped
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
@@ -231,8 +232,13 @@ def _body(node: PlantNode, executor: SingleThreadedExecutor) -> int:
                            f"({node.stamp_ns * 1e-9 / max(wall, 1e-9):.1f}x real time); "
                            f"{node.guard.rejected_total} rejected commands, "
                            f"{node.guard.failsafe_events} fail-safe events")
-    end = time.monotonic() + 0.5
-    while time.monotonic() < end:  # deliver what is still queued
+    # Deliver what is still queued: every reliable subscriber (the recorder above all)
+    # acknowledges the last samples before this process takes its history with it.
+    for publisher in (node.pub_state, node.pub_clock, node.pub_twist, node.pub_accel, node.pub_status):
+        if not publisher.wait_for_all_acked(Duration(seconds=10.0)):
+            node.get_logger().warning(f"{publisher.topic_name}: not every subscriber acknowledged the last samples")
+    end = time.monotonic() + 0.2
+    while time.monotonic() < end:
         executor.spin_once(timeout_sec=0.05)
     return 0
 
