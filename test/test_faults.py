@@ -72,7 +72,8 @@ def test_killed_controller_trips_the_failsafe_and_a_restarted_one_takes_over(nod
     plant = nodes.start("plant", "--ros-args", "-p", "mode:=realtime", "-p", "duration:=10.0",
                         "-p", "wait_for_subscribers:=2", name="plant")
     wait_for_log(plant, "launch starts", timeout=60.0)
-    time.sleep(1.5)
+    wait_until_controlled(plant, timeout=30.0)
+    time.sleep(1.0)
     controller.kill()  # SIGKILL: no goodbye, no last command
     time.sleep(0.5)
     replacement = nodes.start("controller", "--ros-args", "-p", "strategy:=pi", name="controller-2")
@@ -107,6 +108,14 @@ def controlled(log: str) -> bool:
     if "fail-safe opens the clutch" not in log:
         return "launch starts" in log
     return log.rfind("valid commands again") > log.rfind("fail-safe opens the clutch")
+
+
+def wait_until_controlled(proc, timeout: float) -> None:  # type: ignore[no-untyped-def]
+    """Wait until the plant's log shows valid commands arriving (start-up is over)."""
+    end = time.monotonic() + timeout
+    while not controlled(proc.output()):
+        assert proc.alive() and time.monotonic() < end, proc.output()
+        time.sleep(0.02)
 
 
 def _netns_available() -> str:
@@ -320,19 +329,20 @@ def test_garbage_on_every_topic_is_counted_and_the_plant_stays_valid(nodes, ros_
     reference = nodes.start("reference", name="reference")
     controller = nodes.start("controller", "--ros-args", "-p", "strategy:=pi", name="controller")
     wait_for_nodes(ros_peer, {"recorder", "reference", "controller"})
-    plant = nodes.start("plant", "--ros-args", "-p", "mode:=realtime", "-p", "duration:=6.0",
+    plant = nodes.start("plant", "--ros-args", "-p", "mode:=realtime", "-p", "duration:=8.0",
                         "-p", "wait_for_subscribers:=3", name="plant")
-    assert ros_peer.spin_until(lambda: fuzzer.now_ns > 1_000_000_000, timeout=60.0), plant.output()
+    assert ros_peer.spin_until(lambda: fuzzer.now_ns > 1_000_000_000 and controlled(plant.output()),
+                               timeout=60.0), plant.output()
     end = time.monotonic() + 2.0
-    while time.monotonic() < end:  # about 2 s of garbage, six topics, a few hundred bursts a second
+    while time.monotonic() < end:  # 2 s of garbage on six topics, about 500 bursts a second
         fuzzer.burst()
-        ros_peer.executor.spin_once(timeout_sec=0.0)
+        ros_peer.executor.spin_once(timeout_sec=0.002)
     assert ros_peer.spin_until(lambda: not plant.alive(), timeout=60.0), plant.output()
     assert plant.wait(5) == 0, plant.output()
     for proc in (controller, reference, recorder):
         assert proc.alive(), f"{proc.name} crashed:\n{proc.output()}"
         assert proc.stop() == 0, proc.output()
-    assert fuzzer.sent > 1000
+    assert fuzzer.sent > 1000, fuzzer.sent
 
     topics = read_bag(bag)
     # Only the plant's own samples count: the fuzzer's fake states are in the bag too.
@@ -348,7 +358,7 @@ def test_garbage_on_every_topic_is_counted_and_the_plant_stays_valid(nodes, ros_
     # The fuzzer never publishes the vehicle topics: they show the plant's own state.
     speeds = [m.twist.linear.x for _, m in topics["/vehicle/twist"]]
     accels = [m.accel.linear.x for _, m in topics["/vehicle/accel"]]
-    assert len(speeds) == len(accels) == 601
+    assert len(speeds) == len(accels) == 801
     assert all(math.isfinite(v) and 0.0 <= v < 50.0 for v in speeds)
     assert all(math.isfinite(a) and abs(a) < 20.0 for a in accels)
     for s in status:

@@ -13,10 +13,15 @@ from sensor_msgs.msg import JointState
 from ..signals import Command, Measurement, ReferenceSample
 from ..topics import JOINTS, REFERENCE_FIELDS
 
-DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-"""QoS of every clutch_ros data topic: reliable, with history for a recorder that falls 1000
-samples behind a lock-step run, so a launch loses nothing."""
+"""QoS of every clutch_ros data topic: reliable, so a lock-step run loses nothing."""
+
+LOCKSTEP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                          reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+"""QoS of the plant's publishers in lock-step: history for a recorder that falls up to 1000
+samples behind a run faster than real time. In real time the short history of ``DATA_QOS``
+keeps a queue of stale samples from building up behind an outage."""
 
 
 SPEED_LIMIT = 2000.0

@@ -46,11 +46,12 @@ class PlantNode(Node):
         self.settings = ParameterSet(self, PlantNodeParams, on_change=self._settings_changed)
         self.dt_ns = round(self.physics.values.sample_time * 1e9)
         self.guard = CommandGuard(round(self.settings.values.command_timeout * 1e9))
-        self.pub_state = self.create_publisher(JointState, "/driveline/joint_states", messages.DATA_QOS)
-        self.pub_clock = self.create_publisher(Clock, "/clock", messages.DATA_QOS)
-        self.pub_twist = self.create_publisher(TwistStamped, "/vehicle/twist", messages.DATA_QOS)
-        self.pub_accel = self.create_publisher(AccelStamped, "/vehicle/accel", messages.DATA_QOS)
-        self.pub_status = self.create_publisher(messages.DiagnosticArray, "/driveline/status", messages.DATA_QOS)
+        qos = messages.LOCKSTEP_QOS if self.settings.values.mode == "lockstep" else messages.DATA_QOS
+        self.pub_state = self.create_publisher(JointState, "/driveline/joint_states", qos)
+        self.pub_clock = self.create_publisher(Clock, "/clock", qos)
+        self.pub_twist = self.create_publisher(TwistStamped, "/vehicle/twist", qos)
+        self.pub_accel = self.create_publisher(AccelStamped, "/vehicle/accel", qos)
+        self.pub_status = self.create_publisher(messages.DiagnosticArray, "/driveline/status", qos)
         self.create_subscription(JointState, "/clutch/command", self._on_command, messages.DATA_QOS)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.launch = 0
