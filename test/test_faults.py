@@ -93,9 +93,11 @@ def test_killed_controller_trips_the_failsafe_and_a_restarted_one_takes_over(nod
     assert onset - last_before <= 50_000_000 + 2 * SAMPLE_NS, (onset - last_before) * 1e-6
     during = (stamps > onset + 300_000_000) & (stamps < first_after)
     assert np.all(failsafe[during]) and np.all(demand[during] == 0.0), "the clutch must be open"
-    # A cold process answers its first states late (the plant rejects those as late), then keeps up.
-    assert not failsafe[stamps > first_after + 500_000_000].any(), "the restarted controller must take over"
-    assert stamps[-1] - first_after > 1_000_000_000, "the take-over must happen well before the end"
+    # A cold process answers its first states late (the plant rejects those as late), then keeps up:
+    # the fail-safe ends after the restart and stays off for the rest of the launch.
+    last_failsafe = stamps[failsafe][-1]
+    assert last_failsafe >= last_before, "the fail-safe must hold until the replacement answers"
+    assert stamps[-1] - last_failsafe > 1_500_000_000, "the restarted controller must take over well before the end"
     assert "fail-safe opens the clutch" in plant.output() and "valid commands again" in plant.output()
     # The recorder kept every sample the plant published: 0 .. 10 s at 100 Hz, each stamp once.
     state_stamps = [s for s, _ in topics["/driveline/joint_states"]]

@@ -54,7 +54,7 @@ class PlayerNode(Node):
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if all(p.get_subscription_count() >= count for p in self.publishers_by_topic.values()):
-                time.sleep(0.3)  # the subscriber side of a fresh match may not have seen the writer yet
+                time.sleep(1.0)  # the subscriber side of a fresh match may not have seen the writer yet
                 return True
             time.sleep(0.02)
         return False
