@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 from typing import Any
 
 import pytest
@@ -114,13 +115,34 @@ def test_bad_values_at_run_time_are_refused_with_a_reason_and_the_node_keeps_run
         node.destroy_node()
 
 
+@pytest.fixture(scope="module")
+def startup_peer():  # type: ignore[no-untyped-def]
+    """One context for the few hundred refused constructions, rather than a DDS participant each."""
+    from conftest import RosPeer
+
+    peer = RosPeer(f"bad_parameters_{os.getpid()}")
+    yield peer
+    peer.close()
+
+
 @pytest.mark.parametrize(("node_name", "param", "kind", "value"), ALL_CASES,
                          ids=[f"{c[0]}-{c[1]}-{c[2]}" for c in ALL_CASES])
-def test_bad_values_at_startup_are_refused_naming_the_parameter(node_name, param, kind, value, ros_peer, tmp_path):
+def test_bad_values_at_startup_are_refused_naming_the_parameter(node_name, param, kind, value, startup_peer, tmp_path):
     with pytest.raises(REFUSED_AT_STARTUP) as info:
-        node = _build(node_name, ros_peer, tmp_path, [Parameter(param, value=value)])
+        node = _build(node_name, startup_peer, tmp_path, [Parameter(param, value=value)])
         node.destroy_node()
     assert param in str(info.value)
+
+
+@pytest.mark.parametrize("node_name", ["plant", "controller", "reference", "recorder"])
+def test_a_refused_node_is_destroyed_at_once(node_name, ros_peer, tmp_path):
+    """The half-built node leaves the graph while its traceback is still alive, not when it is collected."""
+    param = "engine_inertia" if node_name != "recorder" else "chunk_interval"
+    with pytest.raises(REFUSED_AT_STARTUP) as info:
+        _build(node_name, ros_peer, tmp_path, [Parameter(param, value=-5.0)])
+    assert info.traceback  # the frames that reference the node are still held here
+    ros_peer.spin_for(0.2)
+    assert node_name not in ros_peer.node.get_node_names()
 
 
 @pytest.mark.parametrize("node_name", ["plant", "controller", "reference", "recorder"])

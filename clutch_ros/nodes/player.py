@@ -14,6 +14,7 @@ from rosgraph_msgs.msg import Clock
 from ..bag.convert import cdr_stamp_ns, stamped_types
 from ..bag.reader import BagReader
 from .recorder import get_message
+from .runner import released_on_failure
 
 
 def _qos(profiles_yaml: str) -> QoSProfile:
@@ -35,6 +36,7 @@ def _qos(profiles_yaml: str) -> QoSProfile:
 class PlayerNode(Node):
     """One publisher per replayed topic; ``play`` sends the bag once at ``rate`` times the recorded speed."""
 
+    @released_on_failure
     def __init__(self, reader: BagReader, *, topics: Sequence[str], remap: Mapping[str, str],
                  clock_hz: float = 0.0) -> None:
         super().__init__("replay")

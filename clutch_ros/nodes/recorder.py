@@ -26,7 +26,7 @@ from ..params import ParameterError, ParamsBase, spec
 from ..topics import TOPICS
 from .parameter_watch import ParameterWatch
 from .ros_params import ParameterSet
-from .runner import run_node
+from .runner import released_on_failure, run_node
 
 RECEIVE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
@@ -76,6 +76,7 @@ def _qos_dict(qos: QoSProfile) -> dict[str, Any]:
 class RecorderNode(Node):
     """Subscribes raw to the recorded topics and appends each message, with its receive time, to the bag."""
 
+    @released_on_failure
     def __init__(self, **node_options: Any) -> None:
         super().__init__("recorder", **node_options)
         self.settings = ParameterSet(self, RecorderParams).values

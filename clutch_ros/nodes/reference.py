@@ -20,12 +20,13 @@ from ..reference import ReferenceGenerator, ReferenceParams
 from ..signals import ReferenceSample
 from . import messages
 from .ros_params import ParameterSet
-from .runner import run_node
+from .runner import released_on_failure, run_node
 
 
 class ReferenceNode(Node):
     """On each /clock sample t_k, publishes the reference for t_k and, one sample ahead, for t_k+1."""
 
+    @released_on_failure
     def __init__(self, **node_options: Any) -> None:
         super().__init__("reference", **node_options)
         self.physics = ParameterSet(self, DrivelineParams, on_change=lambda *_: self._rebuild())

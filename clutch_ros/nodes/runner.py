@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import os
 import signal
 import sys
@@ -37,6 +38,30 @@ def raise_priority(node: Node, priority: int) -> None:
 
 class StartupError(RuntimeError):
     """A node cannot start: the message says why and names the offending input."""
+
+
+F = TypeVar("F", bound=Callable[..., None])
+
+
+def released_on_failure(init: F) -> F:
+    """Wrap a node's ``__init__`` so that a constructor which raises destroys the half-built node at once.
+
+    Without it, the publishers, subscriptions and services created before the
+    failure live on until the garbage collector finds the node (the traceback
+    keeps it alive), possibly after its context has shut down. Fast DDS does not
+    always survive entities torn down that late.
+    """
+    @functools.wraps(init)
+    def wrapper(self: Node, *args: Any, **kwargs: Any) -> None:
+        try:
+            init(self, *args, **kwargs)
+        except BaseException:
+            try:
+                self.destroy_node()
+            except Exception:  # noqa: BLE001 - the node never got as far as owning a handle
+                pass
+            raise
+    return wrapper  # type: ignore[return-value]
 
 
 def run_node(factory: Callable[[], N], argv: Sequence[str] | None,
