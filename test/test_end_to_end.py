@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from clutch_ros.analyze import read_trace
 from clutch_ros.params import DrivelineParams
@@ -24,6 +25,12 @@ def launch(nodes, tmp_path: Path, name: str, *args: str, timeout: float = 240.0)
     assert code == 0, out
     metrics = json.loads(out.strip().splitlines()[-1])
     return metrics, read_trace(bag)
+
+
+def params_file(tmp_path: Path, node: str, values: dict[str, object]) -> Path:
+    path = tmp_path / f"{node}.yaml"
+    path.write_text(yaml.safe_dump({node: {"ros__parameters": values}}))
+    return path
 
 
 FIELDS = ("engine_speed", "clutch_speed", "wheel_speed", "engine_torque", "clutch_torque", "shaft_torque",
@@ -53,10 +60,18 @@ def test_pwlq_locks_earlier_at_mu_04(nodes, tmp_path):
     nominal, _ = launch(nodes, tmp_path, "mu02", "--controller", "pwlq", "--duration", "3.0")
     high, _ = launch(nodes, tmp_path, "mu04", "--controller", "pwlq", "--duration", "3.0", "--mu", "0.4")
     assert high["lockup_time_s"] is not None and high["lockup_time_s"] < nominal["lockup_time_s"], (high, nominal)
-    # No stall, but the 700 rpm margin is not kept: the clutch feedforward, computed for
-    # the nominal mu, is transmitted twice over and pulls the engine to 584 rpm (README).
-    assert not high["stalled"]
-    assert 550.0 < high["min_engine_rpm"] < 700.0, high
+    # The clutch feedforward, computed for the nominal mu, is transmitted twice over; the
+    # supervisor's stall guard holds the engine above the 700 rpm margin all the same.
+    assert not high["stalled"] and high["min_engine_rpm"] > 700.0, high
+    assert high["ts_tracking_rms_rel"] <= 0.05, high
+
+
+def test_without_the_stall_guard_mu_04_pulls_the_engine_below_the_margin(nodes, tmp_path):
+    """What the guard is for: the bare PWLQ law at mu 0.4 drags the engine under 700 rpm."""
+    m, _ = launch(nodes, tmp_path, "unguarded", "--controller", "pwlq", "--duration", "3.0", "--mu", "0.4",
+                  "--params-file", str(params_file(tmp_path, "controller", {"stall_guard_speed": 0.0})))
+    assert not m["stalled"]
+    assert 550.0 < m["min_engine_rpm"] < 700.0, m
 
 
 def test_below_nominal_mu_pwlq_keeps_slipping_and_the_integral_version_locks(nodes, tmp_path):

@@ -91,7 +91,11 @@ def test_killed_controller_trips_the_failsafe_and_a_restarted_one_takes_over(nod
     assert first_after - last_before > 500_000_000, "the kill must leave a gap in the commands"
     onset = stamps[failsafe & (stamps > last_before)][0]
     assert onset - last_before <= 50_000_000 + 2 * SAMPLE_NS, (onset - last_before) * 1e-6
-    during = (stamps > onset + 300_000_000) & (stamps < first_after)
+    # The plant may hear the replacement a few samples before the recorder discovers it, so the
+    # recovery is read from the plant's own status, not from the first recorded command.
+    recovered = stamps[~failsafe & (stamps > onset)][0]
+    assert recovered >= last_before + 500_000_000, (last_before, recovered, first_after)
+    during = (stamps > onset + 300_000_000) & (stamps < recovered)
     assert np.all(failsafe[during]) and np.all(demand[during] == 0.0), "the clutch must be open"
     # A cold process answers its first states late (the plant rejects those as late), then keeps up:
     # the fail-safe ends after the restart and stays off for the rest of the launch.
@@ -106,10 +110,10 @@ def test_killed_controller_trips_the_failsafe_and_a_restarted_one_takes_over(nod
 
 
 def controlled(log: str) -> bool:
-    """The plant log shows commands arriving: no fail-safe yet, or valid commands after the last one."""
-    if "fail-safe opens the clutch" not in log:
-        return "launch starts" in log
-    return log.rfind("valid commands again") > log.rfind("fail-safe opens the clutch")
+    """The plant log shows commands arriving: control established, and no fail-safe since the last recovery."""
+    if "under control from" not in log:
+        return False
+    return log.rfind("fail-safe opens the clutch") < max(log.rfind("valid commands again"), log.rfind("under control from"))
 
 
 def wait_until_controlled(proc, timeout: float) -> None:  # type: ignore[no-untyped-def]

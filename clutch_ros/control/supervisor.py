@@ -29,6 +29,13 @@ class ControllerParams(ParamsBase):
     clamp_rate: float = spec(780.0, "rate at which the clutch demand ramps to full clamp after lock-up", unit="Nm/s", lo=0.0, hi=1e5)
     switch_clutch_rate: float = spec(780.0, "clutch demand rate limit while a strategy switch blends in", unit="Nm/s", lo=1.0, hi=1e5)
     switch_engine_rate: float = spec(1000.0, "engine request rate limit while a strategy switch blends in", unit="Nm/s", lo=1.0, hi=1e5)
+    stall_guard_speed: float = spec(75.4, "engine speed the stall guard defends while the clutch slips (0 turns it off); "
+                                    "the default, 720 rpm, is below the engine speed of a nominal launch",
+                                    unit="rad/s", lo=0.0, hi=300.0)
+    stall_guard_horizon: float = spec(0.1, "time constant of the engine speed's approach to the guard speed",
+                                      unit="s", lo=0.001, hi=2.0)
+    stall_guard_gain: float = spec(2.0, "clutch demand taken off per Nm of transmitted torque above the guard's "
+                                   "limit", unit="", lo=0.0, hi=20.0)
     thread_priority: int = spec(50, "SCHED_FIFO priority of the controller process (0 keeps the normal scheduler); "
                                 "ignored by headless runs", lo=0, hi=99)
     pwlq_gains_file: str = spec("", "PWLQ gains file from 'clutch_ros synthesize-pwlq'; empty for the packaged one")
@@ -36,12 +43,28 @@ class ControllerParams(ParamsBase):
 
 
 class Supervisor:
-    """Wraps a :class:`Controller` and makes its command safe to apply.
+    r"""Wraps a :class:`Controller` and makes its command safe to apply.
 
-    Per sample it (1) asks the controller, (2) after a confirmed lock-up raises
-    the clutch demand towards full clamp at ``clamp_rate``, (3) while a strategy
-    switch blends in, rate-limits the change from the last applied command, and
-    (4) clamps to ``0 <= T_c <= T_c,max`` and ``T_e,min <= T_e <= T_e,max(w_e)``.
+    Per sample it (1) asks the controller, (2) while the clutch slips, applies
+    the stall guard, (3) after a confirmed lock-up raises the clutch demand
+    towards full clamp at ``clamp_rate``, (4) while a strategy switch blends in,
+    rate-limits the change from the last applied command, and (5) clamps to
+    ``0 <= T_c <= T_c,max`` and ``T_e,min <= T_e <= T_e,max(w_e)``.
+
+    The stall guard keeps the engine's deceleration within
+    :math:`\dot w_e \ge -(w_e - w_g)/T_h`, so that w_e approaches the guard
+    speed w_g no faster than exponentially. From the engine balance
+    :math:`J_e \dot w_e = T_e - T_c` this bounds the transmitted clutch torque by
+
+    .. math::
+
+        T_{c,lim} = T_e + J_e (w_e - w_g) / T_h .
+
+    When the measured T_c exceeds it, the clutch demand is cut by
+    ``stall_guard_gain`` times the excess and the engine is asked for full
+    torque. The guard acts on the measured transmitted torque, so it holds when
+    the lining grips more than the controller's nominal friction assumes (the
+    feedforward then over-delivers). On a nominal launch it stays idle.
     """
 
     def __init__(self, controller: Controller, plant: DrivelineParams, params: ControllerParams | None = None) -> None:
@@ -57,6 +80,8 @@ class Supervisor:
         self._band_count = 0
         self._clamp = 0.0
         self._blending = False
+        self.guarding = False
+        self.guard_samples = 0
         self.last_command: Command | None = None
         self._last_y: Measurement | None = None
         self._last_ref: ReferenceSample | None = None
@@ -78,6 +103,7 @@ class Supervisor:
         else:
             self._band_count = 0
             self.locked = False
+        clutch, engine = self._stall_guard(y, clutch, engine)
         if not self.locked and self._band_count >= p.lock_confirm_samples:
             self.locked = True
             self._clamp = self.last_command.clutch_torque if self.last_command else clutch
@@ -100,6 +126,19 @@ class Supervisor:
         self.last_command = command
         self._last_y, self._last_ref = y, ref
         return dataclasses.replace(out, command=command)
+
+    def _stall_guard(self, y: Measurement, clutch: float, engine: float) -> tuple[float, float]:
+        p = self.params
+        self.guarding = False
+        if self.locked or p.stall_guard_speed <= 0.0 or self._band_count:
+            return clutch, engine
+        limit = y.engine_torque + self.plant.engine_inertia * (y.engine_speed - p.stall_guard_speed) / p.stall_guard_horizon
+        excess = y.clutch_torque - limit
+        if excess <= 0.0:
+            return clutch, engine
+        self.guarding = True
+        self.guard_samples += 1
+        return clutch - p.stall_guard_gain * excess, self.plant.engine_torque_max
 
     @property
     def blending(self) -> bool:

@@ -20,7 +20,7 @@ from ..sim import controller_options
 from ..signals import Measurement, ReferenceSample
 from . import messages
 from .ros_params import ParameterSet
-from .runner import StartupError, run_node
+from .runner import StartupError, released_on_failure, run_node
 
 MAX_PENDING = 200
 
@@ -28,6 +28,7 @@ MAX_PENDING = 200
 class ControllerNode(Node):
     """Runs the selected strategy behind the Supervisor; ``strategy`` can be switched live."""
 
+    @released_on_failure
     def __init__(self, **node_options: Any) -> None:
         super().__init__("controller", **node_options)
         self.physics = ParameterSet(self, DrivelineParams)
@@ -149,7 +150,7 @@ class ControllerNode(Node):
         self.pub_status.publish(messages.status_msg(y.stamp_ns, "controller", {
             "strategy": self.strategy, "mode": out.mode, "region": out.region, "compute_time_us": compute_us,
             "infeasible": out.infeasible, "fallback": out.fallback, "locked": self.supervisor.locked,
-            "blending": self.supervisor.blending, "switches": self.switches, "rejected_inputs": self.rejected,
+            "blending": self.supervisor.blending, "stall_guard": self.supervisor.guarding, "switches": self.switches, "rejected_inputs": self.rejected,
         }, level=1 if out.infeasible or out.fallback else 0))
 
 

@@ -20,8 +20,9 @@ DATA_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100,
 LOCKSTEP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                           reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 """QoS of the plant's publishers in lock-step: history for a recorder that falls up to 1000
-samples behind a run faster than real time. In real time the short history of ``DATA_QOS``
-keeps a queue of stale samples from building up behind an outage."""
+samples behind a run faster than real time, and of the vehicle topics in both modes. In real
+time the control topics keep the short history of ``DATA_QOS``, so that no queue of stale
+samples builds up behind an outage."""
 
 
 SPEED_LIMIT = 2000.0

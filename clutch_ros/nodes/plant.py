@@ -21,7 +21,7 @@ from ..params import DrivelineParams, PlantNodeParams
 from ..sim import StepDisturbance
 from . import messages
 from .ros_params import ParameterSet
-from .runner import raise_priority, run_node
+from .runner import raise_priority, released_on_failure, run_node
 
 
 OPEN_LOOP_PACE = 0.1
@@ -40,6 +40,7 @@ def make_disturbance(values: PlantNodeParams) -> StepDisturbance | None:
 class PlantNode(Node):
     """Hybrid driveline plant; real-time or lock-step clocked, with a command fail-safe."""
 
+    @released_on_failure
     def __init__(self, **node_options: Any) -> None:
         super().__init__("plant", **node_options)
         self.physics = ParameterSet(self, DrivelineParams, on_change=self._physics_changed)
@@ -49,12 +50,15 @@ class PlantNode(Node):
         qos = messages.LOCKSTEP_QOS if self.settings.values.mode == "lockstep" else messages.DATA_QOS
         self.pub_state = self.create_publisher(JointState, "/driveline/joint_states", qos)
         self.pub_clock = self.create_publisher(Clock, "/clock", qos)
-        self.pub_twist = self.create_publisher(TwistStamped, "/vehicle/twist", qos)
-        self.pub_accel = self.create_publisher(AccelStamped, "/vehicle/accel", qos)
+        # No controller reads the vehicle topics: they keep the deep history in both modes,
+        # so a recorder that falls behind under load still gets every sample.
+        self.pub_twist = self.create_publisher(TwistStamped, "/vehicle/twist", messages.LOCKSTEP_QOS)
+        self.pub_accel = self.create_publisher(AccelStamped, "/vehicle/accel", messages.LOCKSTEP_QOS)
         self.pub_status = self.create_publisher(messages.DiagnosticArray, "/driveline/status", qos)
         self.create_subscription(JointState, "/clutch/command", self._on_command, messages.DATA_QOS)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.launch = 0
+        self.controlled = False
         self.offset_ns = 0
         self.missed_deadlines = 0
         self.deadline_error_us = 0.0
@@ -88,6 +92,7 @@ class PlantNode(Node):
         self.plant = Driveline(self.physics.values)
         self.sample = self.plant.reset()
         self.guard.reset()
+        self.controlled = False
         self.launch += 1
         self.get_logger().info(f"launch {self.launch} starts at t = {self.stamp_ns * 1e-9:.2f} s")
         self.publish()
@@ -138,6 +143,9 @@ class PlantNode(Node):
                                         f"at t = {self.stamp_ns * 1e-9:.2f} s: fail-safe opens the clutch")
             elif was_failsafe and not self.guard.failsafe:
                 self.get_logger().info(f"valid commands again at t = {self.stamp_ns * 1e-9:.2f} s")
+            if not self.controlled and self.guard.latest_stamp_ns >= 0 and not self.guard.failsafe:
+                self.controlled = True
+                self.get_logger().info(f"under control from t = {self.stamp_ns * 1e-9:.2f} s")
         if self.disturbance is not None:
             command = self.disturbance(self.plant.stamp_ns * 1e-9, command)
         self.sample = self.plant.step(command)
