@@ -63,6 +63,7 @@ def messages(k: int) -> dict[str, object]:
         "/vehicle/twist": twist,
         "/vehicle/accel": accel,
         "/driveline/status": status("plant", {"mode": "slip", "stalled": "false", "index": str(k)}),
+        "/driveline/launch": status("plant", {"launch": "0", "index": str(k)}),
         "/controller/status": status("controller", {"strategy": "test", "mode": "0", "region": "-1",
                                                     "compute_time_us": "5.0", "index": str(k)}),
         "/driver/pedal": Float64(data=float(k)),

@@ -36,7 +36,7 @@ def index_of(topic: str, msg: object) -> int:
         return round((msg.clock.sec * 1_000_000_000 + msg.clock.nanosec) / 10_000_000)
     if topic == "/driver/pedal":
         return round(msg.data)
-    if topic in ("/driveline/status", "/controller/status"):
+    if topic in ("/driveline/status", "/driveline/launch", "/controller/status"):
         return int({kv.key: kv.value for kv in msg.status[0].values}["index"])
     if topic == "/vehicle/twist":
         return round(msg.twist.linear.x)

@@ -108,6 +108,8 @@ def trace_messages(trace: RunTrace) -> Iterator[tuple[str, int, dict[str, Any]]]
     has_controller = trace.has("strategy") or trace.has("controller_mode") or trace.has("compute_time_us")
     for k, ns in enumerate(stamps):
         ns = int(ns)
+        if k == 0:
+            yield "/driveline/launch", ns, _status(ns, "plant", {"launch": 0})
         yield "/clock", ns, {"clock": _stamp(ns)}
         yield STATE_TOPIC, ns, {
             "header": _header(ns), "name": list(JOINTS),

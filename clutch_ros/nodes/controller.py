@@ -55,8 +55,7 @@ class ControllerNode(Node):
         self.pub_status = self.create_publisher(messages.DiagnosticArray, "/controller/status", messages.DATA_QOS)
         self.create_subscription(JointState, "/driveline/joint_states", self._on_state, messages.DATA_QOS)
         self.create_subscription(JointState, "/driveline/reference", self._on_reference, messages.DATA_QOS)
-        self.create_subscription(messages.DiagnosticArray, "/driveline/status", self._on_plant_status,
-                                 messages.DATA_QOS)
+        self.create_subscription(messages.DiagnosticArray, "/driveline/launch", self._on_launch, messages.LATCHED_QOS)
         self.get_logger().info(f"strategy {self.strategy!r}")
 
     # -- strategy switching ----------------------------------------------------------
@@ -97,7 +96,7 @@ class ControllerNode(Node):
             self.get_logger().info(f"strategy switched {what} at t = {max(self.answered_ns, 0) * 1e-9:.2f} s")
 
     # -- data ------------------------------------------------------------------------------
-    def _on_plant_status(self, msg: messages.DiagnosticArray) -> None:
+    def _on_launch(self, msg: messages.DiagnosticArray) -> None:
         launch = messages.launch_counter(msg)
         if launch is not None and launch != self.launch:
             self.launch = launch

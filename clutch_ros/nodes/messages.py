@@ -25,6 +25,11 @@ time the control topics keep the short history of ``DATA_QOS``, so that no queue
 samples builds up behind an outage."""
 
 
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+"""QoS of ``/driveline/launch``: the last launch start, kept for subscribers that join later."""
+
+
 SPEED_LIMIT = 2000.0
 """Largest plausible driveline speed (rad/s); faster states are rejected as garbage."""
 TORQUE_LIMIT = 1e5
@@ -120,7 +125,7 @@ def _text(value: object) -> str:
 
 
 def launch_counter(msg: DiagnosticArray) -> int | None:
-    """The plant's ``launch`` counter from a ``/driveline/status`` message, if it carries one."""
+    """The plant's ``launch`` counter from a ``/driveline/launch`` or ``/driveline/status`` message, if it carries one."""
     for status in msg.status:
         if status.name != "plant" or status.hardware_id != "clutch_ros":
             continue

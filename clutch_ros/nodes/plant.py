@@ -55,6 +55,9 @@ class PlantNode(Node):
         self.pub_twist = self.create_publisher(TwistStamped, "/vehicle/twist", messages.LOCKSTEP_QOS)
         self.pub_accel = self.create_publisher(AccelStamped, "/vehicle/accel", messages.LOCKSTEP_QOS)
         self.pub_status = self.create_publisher(messages.DiagnosticArray, "/driveline/status", qos)
+        # Launch starts are rare events: the controller and the reference follow them here
+        # rather than reading every status sample.
+        self.pub_launch = self.create_publisher(messages.DiagnosticArray, "/driveline/launch", messages.LATCHED_QOS)
         self.create_subscription(JointState, "/clutch/command", self._on_command, messages.DATA_QOS)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.launch = 0
@@ -67,6 +70,7 @@ class PlantNode(Node):
         self.plant = Driveline(self.physics.values)
         self.sample = self.plant.reset()
         self.disturbance = make_disturbance(self.settings.values)
+        self.publish_launch()
 
     @property
     def stamp_ns(self) -> int:
@@ -95,6 +99,7 @@ class PlantNode(Node):
         self.controlled = False
         self.launch += 1
         self.get_logger().info(f"launch {self.launch} starts at t = {self.stamp_ns * 1e-9:.2f} s")
+        self.publish_launch()
         self.publish()
         response.success, response.message = True, f"launch {self.launch} started"
         return response
@@ -105,6 +110,11 @@ class PlantNode(Node):
     def _settings_changed(self, values: PlantNodeParams, changed: set[str]) -> None:
         self.guard.timeout_ns = round(values.command_timeout * 1e9)
         self.disturbance = make_disturbance(values)
+
+    def publish_launch(self) -> None:
+        """Announce the launch that starts at the current sample (latched for late subscribers)."""
+        self.pub_launch.publish(messages.status_msg(self.stamp_ns, "plant", {
+            "launch": self.launch, "plant_model": self.physics.values.plant_model, "mode": self.settings.values.mode}))
 
     # -- one sample ------------------------------------------------------------------
     def publish(self) -> None:
@@ -243,7 +253,8 @@ def _body(node: PlantNode, executor: SingleThreadedExecutor) -> int:
                            f"{node.guard.failsafe_events} fail-safe events")
     # Deliver what is still queued: every reliable subscriber (the recorder above all)
     # acknowledges the last samples before this process takes its history with it.
-    for publisher in (node.pub_state, node.pub_clock, node.pub_twist, node.pub_accel, node.pub_status):
+    for publisher in (node.pub_state, node.pub_clock, node.pub_twist, node.pub_accel, node.pub_status,
+                      node.pub_launch):
         if not publisher.wait_for_all_acked(Duration(seconds=10.0)):
             node.get_logger().warning(f"{publisher.topic_name}: not every subscriber acknowledged the last samples")
     end = time.monotonic() + 0.2

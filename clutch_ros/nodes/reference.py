@@ -44,7 +44,7 @@ class ReferenceNode(Node):
         self.pub = self.create_publisher(JointState, "/driveline/reference", messages.DATA_QOS)
         self.create_subscription(Clock, "/clock", self._on_clock, messages.DATA_QOS)
         self.create_subscription(Float64, "/driver/pedal", self._on_pedal, messages.DATA_QOS)
-        self.create_subscription(messages.DiagnosticArray, "/driveline/status", self._on_status, messages.DATA_QOS)
+        self.create_subscription(messages.DiagnosticArray, "/driveline/launch", self._on_launch, messages.LATCHED_QOS)
 
     def _rebuild(self) -> None:
         self.generator = ReferenceGenerator(self.settings.values, self.physics.values)
@@ -59,7 +59,7 @@ class ReferenceNode(Node):
             return
         self.pedal = float(msg.data)
 
-    def _on_status(self, msg: messages.DiagnosticArray) -> None:
+    def _on_launch(self, msg: messages.DiagnosticArray) -> None:
         launch = messages.launch_counter(msg)
         if launch is not None and launch != self.launch:
             # A new launch restarts the profile at the plant's current time.
