@@ -165,10 +165,11 @@ def soak(env: dict[str, str], controller: str, seconds: float, warmup: float = 1
     sent: dict[int, int] = {}
     echo_rtt: list[float] = []
 
-    def on_pong(msg: JointState) -> None:
+    def on_pong(msg: JointState, info: dict[str, int]) -> None:
+        # Measured like the plant's round trip: from publication to the middleware's receive time.
         key = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         if key in sent:
-            echo_rtt.append((time.monotonic_ns() - sent.pop(key)) * 1e-3)
+            echo_rtt.append(((info.get("received_timestamp") or time.time_ns()) - sent.pop(key)) * 1e-3)
 
     ping = node.create_publisher(JointState, "/bench/ping", DATA_QOS)
     node.create_subscription(JointState, "/bench/pong", on_pong, DATA_QOS)
@@ -196,7 +197,7 @@ def soak(env: dict[str, str], controller: str, seconds: float, warmup: float = 1
                 msg = JointState()
                 msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(counter, 1_000_000_000)
                 msg.name, msg.velocity = ["ping"], [float(counter)]
-                sent[counter] = time.monotonic_ns()
+                sent[counter] = time.time_ns()
                 ping.publish(msg)
                 next_ping += 10_000_000
             executor.spin_once(timeout_sec=max(0.0, (next_ping - time.monotonic_ns()) * 1e-9))

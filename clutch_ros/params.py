@@ -319,6 +319,6 @@ class PlantNodeParams(ParamsBase):
                                             unit="Nm", lo=-500.0, hi=500.0)
     disturbance_clutch_torque: float = spec(0.0, "offset added to the clutch torque demand the plant applies "
                                             "(the result stays >= 0)", unit="Nm", lo=-500.0, hi=500.0)
-    thread_priority: int = spec(50, "SCHED_FIFO priority of the plant process, as ros2_control uses; 0 keeps the "
+    thread_priority: int = spec(50, "SCHED_FIFO priority of every thread of the plant process, the middleware's included; 0 keeps the "
                                 "normal scheduler. Needs CAP_SYS_NICE (or root); without it the node warns and "
                                 "runs normally", lo=0, hi=99)

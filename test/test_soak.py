@@ -27,5 +27,8 @@ def test_realtime_stack_holds_its_deadlines_for_20_s(tmp_path):
     assert rt["period_error_us"]["p50"] < 200.0
     assert rt["missed_deadlines"] <= 0.01 * rt["samples"]
     assert rt["round_trip_us"]["n"] >= 1900 and rt["echo_round_trip_us"]["n"] >= 1900
+    # Both round trips end at the middleware's receive time, on the same clock as their start.
+    for key in ("round_trip_us", "echo_round_trip_us"):
+        assert 50.0 < rt[key]["p50"] < 10_000.0, (key, rt[key])
     for node, growth in rt["rss_growth_kib"].items():
         assert growth < 4096, (node, growth)

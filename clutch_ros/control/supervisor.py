@@ -36,7 +36,7 @@ class ControllerParams(ParamsBase):
                                       unit="s", lo=0.001, hi=2.0)
     stall_guard_gain: float = spec(2.0, "clutch demand taken off per Nm of transmitted torque above the guard's "
                                    "limit", unit="", lo=0.0, hi=20.0)
-    thread_priority: int = spec(50, "SCHED_FIFO priority of the controller process (0 keeps the normal scheduler); "
+    thread_priority: int = spec(50, "SCHED_FIFO priority of every thread of the controller process (0 keeps the normal scheduler); "
                                 "ignored by headless runs", lo=0, hi=99)
     pwlq_gains_file: str = spec("", "PWLQ gains file from 'clutch_ros synthesize-pwlq'; empty for the packaged one")
     empc_file: str = spec("", "explicit MPC partition from 'clutch_ros build-empc'; empty for the packaged one")

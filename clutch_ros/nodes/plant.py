@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 from geometry_msgs.msg import AccelStamped, TwistStamped
@@ -66,7 +66,7 @@ class PlantNode(Node):
         self.missed_deadlines = 0
         self.deadline_error_us = 0.0
         self.round_trip_us = float("nan")
-        self.published_at_ns = 0
+        self.published_wall_ns = 0
         self.plant = Driveline(self.physics.values)
         self.sample = self.plant.reset()
         self.disturbance = make_disturbance(self.settings.values)
@@ -77,7 +77,7 @@ class PlantNode(Node):
         return self.offset_ns + self.plant.stamp_ns
 
     # -- callbacks -----------------------------------------------------------------
-    def _on_command(self, msg: JointState) -> None:
+    def _on_command(self, msg: JointState, info: Mapping[str, int]) -> None:
         now = time.monotonic_ns()
         stamp = messages.stamp_ns(msg.header.stamp)
         # Lock-step acts only on the command for the current sample; real time
@@ -86,7 +86,11 @@ class PlantNode(Node):
         oldest = self.stamp_ns if lockstep else self.stamp_ns - self.guard.timeout_ns
         reason = self.guard.offer(msg.name, msg.effort, stamp, now, newest_ns=self.stamp_ns, oldest_ns=oldest)
         if not reason and stamp == self.stamp_ns:
-            self.round_trip_us = (now - self.published_at_ns) * 1e-3
+            # From the state's publication to the command's arrival in this process's reader
+            # (the middleware's receive time): what the loop needs, whatever this process
+            # was still busy publishing when the command came in.
+            received = info.get("received_timestamp") or time.time_ns()
+            self.round_trip_us = (received - self.published_wall_ns) * 1e-3
         if reason:
             self.get_logger().warning(f"rejected command: {reason} ({self.guard.rejected_total} so far)",
                                       throttle_duration_sec=1.0)
@@ -121,7 +125,7 @@ class PlantNode(Node):
         s, stamp = self.sample, self.stamp_ns
         header_stamp = messages.time_msg(stamp)
         # The state goes first: it is what the controller waits for.
-        self.published_at_ns = time.monotonic_ns()
+        self.published_wall_ns = time.time_ns()
         self.pub_state.publish(messages.joint_state(s, stamp))
         self.pub_clock.publish(Clock(clock=header_stamp))
         twist = TwistStamped()

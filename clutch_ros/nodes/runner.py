@@ -25,12 +25,24 @@ def raise_priority(node: Node, priority: int) -> None:
 
     The plant and the controller are the control path: under the real-time
     scheduler they preempt the recorder and other work on a busy machine.
+    Every thread of the process gets the policy, not only the caller: the
+    middleware's receive and event threads, started with the node, deliver
+    each state and command, and left at the normal policy they would queue
+    behind the recorder.
     """
     if priority <= 0:
         return
     try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        node.get_logger().info(f"running under SCHED_FIFO, priority {priority}")
+        threads = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        threads = [0]
+    try:
+        for tid in threads:
+            try:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+            except ProcessLookupError:
+                continue  # a thread that ended meanwhile
+        node.get_logger().info(f"running under SCHED_FIFO, priority {priority} ({len(threads)} threads)")
     except (PermissionError, OSError, AttributeError) as exc:
         node.get_logger().warning(f"could not set SCHED_FIFO priority {priority} ({exc}); "
                                   "running with the normal scheduler")
