@@ -17,8 +17,6 @@ class Topic:
     type: str
     publisher: str
     description: str
-    latched: bool = False
-    """Transient local, depth 1: a subscriber that joins late still gets the last message."""
 
 
 JOINTS = ("engine", "clutch", "wheel")
@@ -43,7 +41,7 @@ TOPICS: tuple[Topic, ...] = (
     Topic("/driveline/status", "diagnostic_msgs/msg/DiagnosticArray", "plant",
           "each sample: clutch mode (slip/stick), stalled, failsafe, rejected command count, clutch capacity"),
     Topic("/driveline/launch", "diagnostic_msgs/msg/DiagnosticArray", "plant",
-          "once per launch, latched: the launch counter, stamped with the launch's first sample", latched=True),
+          "once per launch, latched: the launch counter, stamped with the launch's first sample"),
     Topic("/controller/status", "diagnostic_msgs/msg/DiagnosticArray", "controller",
           "each command: strategy, mode, region, compute time (us), infeasible/fallback flags, strategy switches"),
     Topic("/driver/pedal", "std_msgs/msg/Float64", "driver", "accelerator pedal position, 0..1"),
