@@ -151,7 +151,7 @@ def soak(env: dict[str, str], controller: str, seconds: float, warmup: float = 1
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import JointState
 
-    from clutch_ros.nodes.messages import DATA_QOS
+    from clutch_ros.nodes.messages import DATA_QOS, received_wall_ns
 
     log_dir = Path(tempfile.mkdtemp(prefix="clutch_ros_bench_"))
     procs = Procs(env, log_dir)
@@ -169,7 +169,7 @@ def soak(env: dict[str, str], controller: str, seconds: float, warmup: float = 1
         # Measured like the plant's round trip: from publication to the middleware's receive time.
         key = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         if key in sent:
-            echo_rtt.append(((info.get("received_timestamp") or time.time_ns()) - sent.pop(key)) * 1e-3)
+            echo_rtt.append((received_wall_ns(info) - sent.pop(key)) * 1e-3)
 
     ping = node.create_publisher(JointState, "/bench/ping", DATA_QOS)
     node.create_subscription(JointState, "/bench/pong", on_pong, DATA_QOS)

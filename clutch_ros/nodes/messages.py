@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Mapping
 
 from builtin_interfaces.msg import Time
@@ -42,6 +43,15 @@ def time_msg(stamp_ns: int) -> Time:
 
 def stamp_ns(stamp: Time) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def received_wall_ns(info: Mapping[str, int]) -> int:
+    """When the middleware received a message (system clock, ns), from a subscription's message info.
+
+    Round trips end here, so that they do not include the time a busy process
+    takes to get to the message. Falls back to now where the middleware gives no time.
+    """
+    return info.get("received_timestamp") or time.time_ns()
 
 
 def joint_state(sample: object, stamp: int) -> JointState:

@@ -89,8 +89,7 @@ class PlantNode(Node):
             # From the state's publication to the command's arrival in this process's reader
             # (the middleware's receive time): what the loop needs, whatever this process
             # was still busy publishing when the command came in.
-            received = info.get("received_timestamp") or time.time_ns()
-            self.round_trip_us = (received - self.published_wall_ns) * 1e-3
+            self.round_trip_us = (messages.received_wall_ns(info) - self.published_wall_ns) * 1e-3
         if reason:
             self.get_logger().warning(f"rejected command: {reason} ({self.guard.rejected_total} so far)",
                                       throttle_duration_sec=1.0)
