@@ -151,7 +151,7 @@ def soak(env: dict[str, str], controller: str, seconds: float, warmup: float = 1
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import JointState
 
-    from clutch_ros.nodes.messages import DATA_QOS, received_wall_ns
+    from clutch_ros.nodes.messages import DATA_QOS, received_wall_ns, stamp_ns
 
     log_dir = Path(tempfile.mkdtemp(prefix="clutch_ros_bench_"))
     procs = Procs(env, log_dir)
@@ -160,8 +160,13 @@ def soak(env: dict[str, str], controller: str, seconds: float, warmup: float = 1
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     status: list[dict[str, str]] = []
-    node.create_subscription(DiagnosticArray, "/driveline/status",
-                             lambda m: status.append({kv.key: kv.value for kv in m.status[0].values}), DATA_QOS)
+    stamps: list[int] = []
+
+    def on_status(msg: DiagnosticArray) -> None:
+        stamps.append(stamp_ns(msg.header.stamp))
+        status.append({kv.key: kv.value for kv in msg.status[0].values})
+
+    node.create_subscription(DiagnosticArray, "/driveline/status", on_status, DATA_QOS)
     sent: dict[int, int] = {}
     echo_rtt: list[float] = []
 
@@ -186,7 +191,9 @@ def soak(env: dict[str, str], controller: str, seconds: float, warmup: float = 1
             executor.spin_once(timeout_sec=0.05)
             if plant.poll() is not None:
                 raise RuntimeError(procs.log("plant"))
-        start = time.monotonic()
+        # Warm-up and end are simulation times of the plant's samples, so a probe that hears the
+        # plant late still measures the same window.
+        warm_ns, end_ns = round(warmup * 1e9), round((warmup + seconds - 1.0) * 1e9)
         next_ping = time.monotonic_ns()
         warm = False
         counter = 0
@@ -201,12 +208,12 @@ def soak(env: dict[str, str], controller: str, seconds: float, warmup: float = 1
                 ping.publish(msg)
                 next_ping += 10_000_000
             executor.spin_once(timeout_sec=max(0.0, (next_ping - time.monotonic_ns()) * 1e-9))
-            if not warm and time.monotonic() - start > warmup:
+            if not warm and stamps[-1] >= warm_ns:
                 warm = True
                 warm_status = len(status)
                 warm_echo = len(echo_rtt)
                 rss = {name: (rss_kib(p.pid), 0) for name, p in procs.procs.items() if p.poll() is None}
-            if warm and time.monotonic() - start > warmup + seconds - 1.0 and all(v[1] == 0 for v in rss.values()):
+            if warm and stamps[-1] >= end_ns and all(v[1] == 0 for v in rss.values()):
                 rss = {name: (before, rss_kib(procs.procs[name].pid)) for name, (before, _) in rss.items()}
         end_spin = time.monotonic() + 0.5
         while time.monotonic() < end_spin:
