@@ -21,7 +21,7 @@ from ..params import DrivelineParams, PlantNodeParams
 from ..sim import StepDisturbance
 from . import messages
 from .ros_params import ParameterSet
-from .runner import raise_priority, released_on_failure, run_node
+from .runner import lower_priority, raise_priority, released_on_failure, run_node
 
 
 OPEN_LOOP_PACE = 0.1
@@ -211,10 +211,11 @@ def run_lockstep(node: PlantNode, executor: SingleThreadedExecutor) -> None:
 def run_realtime(node: PlantNode, executor: SingleThreadedExecutor) -> None:
     """A 100 Hz loop against absolute deadlines, holding the latest command between samples."""
     dt = node.dt_ns
+    node.publish()
+    # The clock and the command time-out start once the first sample is out.
     deadline = time.monotonic_ns()
-    node.guard.received_at_ns = deadline  # the time-out counts from the first sample
+    node.guard.received_at_ns = deadline
     while node.context.ok() and not node.finished():
-        node.publish()
         deadline += dt
         while True:
             remaining = deadline - time.monotonic_ns()
@@ -229,7 +230,7 @@ def run_realtime(node: PlantNode, executor: SingleThreadedExecutor) -> None:
             node.missed_deadlines += 1
             deadline += (lateness // dt) * dt
         node.advance(time.monotonic_ns())
-    node.publish()
+        node.publish()
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -250,6 +251,7 @@ def _body(node: PlantNode, executor: SingleThreadedExecutor) -> int:
     else:
         run_realtime(node, executor)
     wall = time.monotonic() - start
+    lower_priority()
     node.get_logger().info(f"finished at t = {node.stamp_ns * 1e-9:.2f} s after {wall:.2f} s wall clock "
                            f"({node.stamp_ns * 1e-9 / max(wall, 1e-9):.1f}x real time); "
                            f"{node.guard.rejected_total} rejected commands, "

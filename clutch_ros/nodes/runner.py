@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import gc
 import os
 import signal
 import sys
@@ -33,19 +34,51 @@ def raise_priority(node: Node, priority: int) -> None:
     if priority <= 0:
         return
     try:
-        threads = [int(t) for t in os.listdir("/proc/self/task")]
-    except OSError:
-        threads = [0]
-    try:
-        for tid in threads:
-            try:
-                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
-            except ProcessLookupError:
-                continue  # a thread that ended meanwhile
-        node.get_logger().info(f"running under SCHED_FIFO, priority {priority} ({len(threads)} threads)")
+        threads = _set_policy(os.SCHED_FIFO, priority)
+        node.get_logger().info(f"running under SCHED_FIFO, priority {priority} ({threads} threads)")
     except (PermissionError, OSError, AttributeError) as exc:
         node.get_logger().warning(f"could not set SCHED_FIFO priority {priority} ({exc}); "
                                   "running with the normal scheduler")
+
+
+def lower_priority() -> None:
+    """Return every thread of this process to the normal scheduler once its real-time work is over.
+
+    Tearing down a node (freeing its heap, destroying the middleware's
+    entities) takes a hundred milliseconds or more; under SCHED_FIFO that
+    would hold the CPUs away from everything else on the machine.
+    """
+    try:
+        if os.sched_getscheduler(0) != os.SCHED_OTHER:
+            _set_policy(os.SCHED_OTHER, 0)
+    except (PermissionError, OSError, AttributeError):
+        pass
+
+
+def _set_policy(policy: int, priority: int) -> int:
+    try:
+        threads = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        threads = [0]
+    for tid in threads:
+        try:
+            os.sched_setscheduler(tid, policy, os.sched_param(priority))
+        except ProcessLookupError:
+            continue  # a thread that ended meanwhile
+    return len(threads)
+
+
+def freeze_heap() -> None:
+    """Move everything built at start-up out of the garbage collector's reach.
+
+    A full collection walks every object the imports and the node created
+    (tens of thousands: 15-25 ms here, far more on a busy machine), and it
+    runs whenever the collector decides to, in the middle of a sample. Frozen,
+    those objects are never scanned again; what the loop allocates later is
+    collected as usual.
+    """
+    gc.collect()
+    gc.freeze()
 
 
 class StartupError(RuntimeError):
@@ -103,6 +136,7 @@ def run_node(factory: Callable[[], N], argv: Sequence[str] | None,
             raise_priority(node, priority(node))
         executor = SingleThreadedExecutor()
         executor.add_node(node)
+        freeze_heap()
         if body is None:
             executor.spin()
         else:
@@ -118,6 +152,7 @@ def run_node(factory: Callable[[], N], argv: Sequence[str] | None,
         # A terminal Ctrl-C under ros2 launch arrives twice (terminal and launch):
         # the second must not interrupt the clean-up.
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+        lower_priority()
         if node is not None:
             if close is not None:
                 close(node)
