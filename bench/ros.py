@@ -15,6 +15,9 @@ and, in the same run, a minimal rclpy echo node that this process pings at
 echo round trip, the plant's period error (lateness of each sample against its
 absolute deadline, p50/p99/max), missed deadlines, fail-safe events, and the
 resident memory growth of each node between the end of the warm-up and the end.
+A sleeper thread on each CPU logs the stalls of the machine itself, and each
+fail-safe event in the measured window is reported with the longest such stall
+that led up to it.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -142,6 +146,71 @@ def percentiles(values: list[float] | np.ndarray) -> dict[str, float]:
             "max": float(a.max())}
 
 
+class StallMonitor:
+    """A separate process with one sleeper thread pinned to each CPU, logging every wake-up ``threshold_ms`` late or more.
+
+    A host that takes the virtual machine's CPUs away stalls every process on
+    them; the sleepers see the same gap, which tells such stalls apart from a
+    slow control path. They run in a process of their own so that nothing
+    the benchmark itself does (its garbage collector, above all) can hold them.
+    """
+
+    def __init__(self, threshold_ms: float = 20.0) -> None:
+        self.threshold_ms = threshold_ms
+        self.stalls: list[tuple[int, int, int]] = []  # (cpu, start, end) in CLOCK_MONOTONIC ns
+        self._proc: subprocess.Popen[str] | None = None
+
+    def __enter__(self) -> StallMonitor:
+        self._proc = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--stall-monitor",
+                                       str(self.threshold_ms)], stdout=subprocess.PIPE, text=True,
+                                      start_new_session=True)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._proc is None:
+            return
+        self._proc.send_signal(signal.SIGINT)
+        out, _ = self._proc.communicate(timeout=10)
+        self.stalls = [tuple(s) for s in json.loads(out or "[]")]  # type: ignore[misc]
+
+    def near(self, t_ns: int, before_ns: int) -> list[tuple[int, int, int]]:
+        """The stalls that overlap the ``before_ns`` leading up to ``t_ns``."""
+        return [s for s in self.stalls if s[2] >= t_ns - before_ns and s[1] <= t_ns]
+
+
+def stall_monitor_main(threshold_ms: float, tick_s: float = 0.001) -> int:
+    threshold_ns, tick_ns = round(threshold_ms * 1e6), round(tick_s * 1e9)
+    stalls: list[tuple[int, int, int]] = []
+    stop = threading.Event()
+
+    def sleeper(cpu: int) -> None:
+        try:
+            os.sched_setaffinity(threading.get_native_id(), {cpu})
+        except OSError:
+            pass
+        last = time.monotonic_ns()
+        while not stop.is_set():
+            time.sleep(tick_s)
+            now = time.monotonic_ns()
+            if now - last - tick_ns >= threshold_ns:
+                stalls.append((cpu, last, now))
+            last = now
+
+    signals = {signal.SIGINT, signal.SIGTERM}
+    signal.pthread_sigmask(signal.SIG_BLOCK, signals)  # the sleepers inherit the mask; sigwait takes them
+    threads = [threading.Thread(target=sleeper, args=(cpu,), daemon=True) for cpu in sorted(os.sched_getaffinity(0))]
+    for thread in threads:
+        thread.start()
+    try:
+        signal.sigwait(signals)
+    finally:
+        stop.set()
+        for thread in threads:
+            thread.join()
+        print(json.dumps(stalls))
+    return 0
+
+
 def soak(env: dict[str, str], controller: str, seconds: float, warmup: float = 10.0) -> dict[str, object]:
     """Real-time stack for ``seconds`` of wall time, with an echo node pinged in the same run."""
     os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION",
@@ -152,6 +221,7 @@ def soak(env: dict[str, str], controller: str, seconds: float, warmup: float = 1
     from sensor_msgs.msg import JointState
 
     from clutch_ros.nodes.messages import DATA_QOS, received_wall_ns, stamp_ns
+    from clutch_ros.params import PlantNodeParams
 
     log_dir = Path(tempfile.mkdtemp(prefix="clutch_ros_bench_"))
     procs = Procs(env, log_dir)
@@ -161,8 +231,10 @@ def soak(env: dict[str, str], controller: str, seconds: float, warmup: float = 1
     executor.add_node(node)
     status: list[dict[str, str]] = []
     stamps: list[int] = []
+    heard_ns: list[int] = []
 
     def on_status(msg: DiagnosticArray) -> None:
+        heard_ns.append(time.monotonic_ns())
         stamps.append(stamp_ns(msg.header.stamp))
         status.append({kv.key: kv.value for kv in msg.status[0].values})
 
@@ -179,7 +251,9 @@ def soak(env: dict[str, str], controller: str, seconds: float, warmup: float = 1
     ping = node.create_publisher(JointState, "/bench/ping", DATA_QOS)
     node.create_subscription(JointState, "/bench/pong", on_pong, DATA_QOS)
     rss: dict[str, tuple[int, int]] = {}
+    monitor = StallMonitor()
     try:
+        monitor.__enter__()
         procs.start("echo", str(Path(__file__).resolve()), "--echo", module=False)
         procs.start("recorder", "recorder", "--ros-args", "-p", f"bag:={log_dir / 'bag'}")
         procs.start("reference", "reference")
@@ -219,10 +293,20 @@ def soak(env: dict[str, str], controller: str, seconds: float, warmup: float = 1
         while time.monotonic() < end_spin:
             executor.spin_once(timeout_sec=0.05)
     finally:
+        monitor.__exit__()
         procs.stop_all()
         node.destroy_node()
         rclpy.try_shutdown()
     measured = status[warm_status:]
+    # Fail-safe events inside the measured window, each with the machine stalls that led up to it.
+    timeout_ns = round(PlantNodeParams().command_timeout * 1e9)
+    events = []
+    for i in range(max(warm_status, 1), len(status)):
+        if status[i]["failsafe"] == "true" and status[i - 1]["failsafe"] != "true":
+            stalls = monitor.near(heard_ns[i], before_ns=10 * timeout_ns)
+            events.append({"t_s": stamps[i] * 1e-9,
+                           "machine_stall_ms": max(((e - b) * 1e-6 for _, b, e in stalls), default=0.0)})
+    stall_ms = [(e - b) * 1e-6 for _, b, e in monitor.stalls]
     rtt = [float(s["round_trip_us"]) for s in measured]
     lateness = [float(s["deadline_error_us"]) for s in measured]
     rtt_stats, echo_stats = percentiles(rtt), percentiles(echo_rtt[warm_echo:])
@@ -236,7 +320,12 @@ def soak(env: dict[str, str], controller: str, seconds: float, warmup: float = 1
         "round_trip_p50_over_echo_p50": rtt_stats.get("p50", float("nan")) / echo_stats.get("p50", float("nan")),
         "period_error_us": percentiles(lateness),
         "missed_deadlines": int(last["missed_deadlines"]),
-        "failsafe_events": int(last["failsafe_events"]),
+        "failsafe_events": len(events),
+        "failsafe_events_whole_run": int(last["failsafe_events"]),
+        "failsafe": events,
+        "failsafe_events_without_machine_stall": sum(e["machine_stall_ms"] < 0.5 * timeout_ns * 1e-6 for e in events),
+        "machine_stalls": {"threshold_ms": monitor.threshold_ms, "count": len(stall_ms),
+                           "max_ms": max(stall_ms, default=0.0)},
         "rejected_commands": int(last["rejected_commands"]),
         "rss_growth_kib": {name: after - before for name, (before, after) in rss.items()},
         "rss_kib_end": {name: after for name, (_, after) in rss.items()},
@@ -251,9 +340,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--soak", type=float, default=600.0, help="real-time soak length in s (0 skips it)")
     parser.add_argument("--out", type=Path, default=RESULTS)
     parser.add_argument("--echo", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--stall-monitor", type=float, metavar="MS", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.echo:
         return echo_main()
+    if args.stall_monitor is not None:
+        return stall_monitor_main(args.stall_monitor)
     env = environment()
     result: dict[str, object] = {
         "date": time.strftime("%Y-%m-%d"), "machine": f"{platform.machine()}, {os.cpu_count()} cores",
@@ -275,7 +367,9 @@ def main(argv: list[str] | None = None) -> int:
               f"{rt['round_trip_p99_over_echo_p99']:.2f}")
         print(f"  period error p50 {rt['period_error_us'].get('p50', float('nan')):.0f} us, p99 "
               f"{rt['period_error_us'].get('p99', float('nan')):.0f} us, max {rt['period_error_us'].get('max', float('nan')):.0f} us; "
-              f"missed deadlines {rt['missed_deadlines']}; fail-safe events {rt['failsafe_events']}")
+              f"missed deadlines {rt['missed_deadlines']}; fail-safe events {rt['failsafe_events']} "
+              f"({rt['failsafe_events_without_machine_stall']} without a machine stall; "
+              f"{rt['machine_stalls']['count']} machine stalls, longest {rt['machine_stalls']['max_ms']:.0f} ms)")
         print(f"  RSS growth (KiB): {rt['rss_growth_kib']}")
     result["load_average_end"] = os.getloadavg()
     args.out.parent.mkdir(parents=True, exist_ok=True)

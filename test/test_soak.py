@@ -23,7 +23,12 @@ def test_realtime_stack_holds_its_deadlines_for_20_s(tmp_path):
     assert run.returncode == 0, run.stdout + run.stderr
     rt = json.loads(out.read_text())["realtime"]
     assert rt["samples"] >= 1900
-    assert rt["failsafe_events"] == 0 and rt["rejected_commands"] == 0
+    assert rt["rejected_commands"] == 0
+    # A shared host can take the CPUs away for longer than the command time-out; the plant then
+    # rightly fails safe. Every such event must follow a stall the machine's sleepers saw too,
+    # and they stay rare.
+    assert rt["failsafe_events_without_machine_stall"] == 0, rt["failsafe"]
+    assert rt["failsafe_events"] <= 3, rt["failsafe"]
     assert rt["period_error_us"]["p50"] < 200.0
     assert rt["missed_deadlines"] <= 0.01 * rt["samples"]
     assert rt["round_trip_us"]["n"] >= 1900 and rt["echo_round_trip_us"]["n"] >= 1900
