@@ -8,7 +8,6 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from geometry_msgs.msg import AccelStamped, TwistStamped
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
@@ -22,6 +21,7 @@ from ..sim import StepDisturbance
 from . import messages
 from .ros_params import ParameterSet
 from .runner import lower_priority, raise_priority, released_on_failure, run_node
+from .spinner import Spinner
 
 
 OPEN_LOOP_PACE = 0.1
@@ -168,7 +168,7 @@ class PlantNode(Node):
         return duration > 0 and self.plant.stamp_ns >= round(duration * 1e9)
 
 
-def wait_for_peers(node: PlantNode, executor: SingleThreadedExecutor) -> bool:
+def wait_for_peers(node: PlantNode, spinner: Spinner) -> bool:
     """Spin until the subscribers and (unless open loop) a command publisher are there."""
     settings = node.settings.values
     deadline = time.monotonic() + settings.start_timeout
@@ -178,11 +178,11 @@ def wait_for_peers(node: PlantNode, executor: SingleThreadedExecutor) -> bool:
             ready = ready and node.count_publishers("/clutch/command") >= 1
         if ready:
             return True
-        executor.spin_once(timeout_sec=0.05)
+        spinner.spin_once(timeout_sec=0.05)
     return False
 
 
-def run_lockstep(node: PlantNode, executor: SingleThreadedExecutor) -> None:
+def run_lockstep(node: PlantNode, spinner: Spinner) -> None:
     """Advance one sample each time the command stamped for the current sample has arrived."""
     started = node.settings.values.open_loop
     while node.context.ok() and not node.finished():
@@ -193,7 +193,7 @@ def run_lockstep(node: PlantNode, executor: SingleThreadedExecutor) -> None:
                 waited = time.monotonic_ns() - published
                 if waited > node.guard.timeout_ns:
                     break
-                executor.spin_once(timeout_sec=(node.guard.timeout_ns - waited) * 1e-9)
+                spinner.spin_once(timeout_sec=(node.guard.timeout_ns - waited) * 1e-9)
             if node.guard.latest_stamp_ns != node.stamp_ns and not started:
                 continue  # nothing has answered yet: offer the first sample again
             started = True
@@ -203,12 +203,12 @@ def run_lockstep(node: PlantNode, executor: SingleThreadedExecutor) -> None:
         else:
             # No command paces an open-loop lock-step run: hold it to ten times
             # real time, which keeps a recorder within the publishers' history.
-            executor.spin_once(timeout_sec=OPEN_LOOP_PACE * node.physics.values.sample_time)
+            spinner.spin_once(timeout_sec=OPEN_LOOP_PACE * node.physics.values.sample_time)
             node.advance(time.monotonic_ns())
     node.publish()
 
 
-def run_realtime(node: PlantNode, executor: SingleThreadedExecutor) -> None:
+def run_realtime(node: PlantNode, spinner: Spinner) -> None:
     """A 100 Hz loop against absolute deadlines, holding the latest command between samples."""
     dt = node.dt_ns
     node.publish()
@@ -221,7 +221,7 @@ def run_realtime(node: PlantNode, executor: SingleThreadedExecutor) -> None:
             remaining = deadline - time.monotonic_ns()
             if remaining <= 300_000:
                 break
-            executor.spin_once(timeout_sec=(remaining - 300_000) * 1e-9)
+            spinner.spin_once(timeout_sec=(remaining - 300_000) * 1e-9)
         while time.monotonic_ns() < deadline:
             pass
         lateness = time.monotonic_ns() - deadline
@@ -237,8 +237,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     return run_node(PlantNode, argv, body=_body)
 
 
-def _body(node: PlantNode, executor: SingleThreadedExecutor) -> int:
-    if not wait_for_peers(node, executor):
+def _body(node: PlantNode, spinner: Spinner) -> int:
+    if not wait_for_peers(node, spinner):
         node.get_logger().error("gave up waiting for the controller and subscribers "
                                 f"after {node.settings.values.start_timeout:.0f} s")
         return 1
@@ -247,9 +247,9 @@ def _body(node: PlantNode, executor: SingleThreadedExecutor) -> int:
     start = time.monotonic()
     node.get_logger().info(f"launch starts ({node.settings.values.mode}, {node.physics.values.plant_model} plant)")
     if node.settings.values.mode == "lockstep":
-        run_lockstep(node, executor)
+        run_lockstep(node, spinner)
     else:
-        run_realtime(node, executor)
+        run_realtime(node, spinner)
     wall = time.monotonic() - start
     lower_priority()
     node.get_logger().info(f"finished at t = {node.stamp_ns * 1e-9:.2f} s after {wall:.2f} s wall clock "
@@ -264,7 +264,7 @@ def _body(node: PlantNode, executor: SingleThreadedExecutor) -> int:
             node.get_logger().warning(f"{publisher.topic_name}: not every subscriber acknowledged the last samples")
     end = time.monotonic() + 0.2
     while time.monotonic() < end:
-        executor.spin_once(timeout_sec=0.05)
+        spinner.spin_once(timeout_sec=0.05)
     return 0
 
 

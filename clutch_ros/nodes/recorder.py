@@ -14,7 +14,6 @@ from typing import Any, ClassVar
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -27,6 +26,7 @@ from ..topics import TOPICS
 from .parameter_watch import ParameterWatch
 from .ros_params import ParameterSet
 from .runner import released_on_failure, run_node
+from .spinner import Spinner
 
 RECEIVE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
@@ -223,9 +223,9 @@ class RecorderNode(Node):
               flush=True)
 
 
-def _record(node: RecorderNode, executor: SingleThreadedExecutor) -> int:
+def _record(node: RecorderNode, spinner: Spinner) -> int:
     while not node.finished():
-        executor.spin_once(timeout_sec=0.05)
+        spinner.spin_once(timeout_sec=0.05)
     return 0
 
 

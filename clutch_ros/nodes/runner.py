@@ -17,6 +17,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from ..params import ParameterError
+from .spinner import Spinner
 
 N = TypeVar("N", bound=Node)
 
@@ -110,7 +111,7 @@ def released_on_failure(init: F) -> F:
 
 
 def run_node(factory: Callable[[], N], argv: Sequence[str] | None,
-             body: Callable[[N, SingleThreadedExecutor], int] | None = None, *,
+             body: Callable[[N, Spinner], int] | None = None, *,
              priority: Callable[[N], int] | None = None,
              stop_handler: Callable[[N], Callable[[int, Any], None]] | None = None,
              close: Callable[[N], None] | None = None) -> int:
@@ -136,11 +137,12 @@ def run_node(factory: Callable[[], N], argv: Sequence[str] | None,
             raise_priority(node, priority(node))
         executor = SingleThreadedExecutor()
         executor.add_node(node)
+        spinner = Spinner(node, executor)
         freeze_heap()
         if body is None:
-            executor.spin()
+            spinner.spin()
         else:
-            code = body(node, executor)
+            code = body(node, spinner)
     except (KeyboardInterrupt, ExternalShutdownException):
         code = 0
     except (ParameterError, StartupError, InvalidParameterValueException, InvalidParameterTypeException,
