@@ -25,6 +25,7 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>python3-pandas</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
   <exec_depend>mcap-ros2-support</exec_depend>
   <!-- highspy and daqp have no rosdep rule: pip install highspy daqp -->
   <exec_depend>python3-cvxpy-pip</exec_depend>

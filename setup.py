@@ -36,6 +36,7 @@ setup(
         "mcap-ros2-support>=0.5",
         "highspy>=1.7",
         "daqp>=0.5",
+        "numba>=0.60",
     ],
     extras_require={
         "ros": ["ros-jazzy-rclpy", "ros-jazzy-common-interfaces", "ros-jazzy-rmw-fastrtps-cpp"],

@@ -12,6 +12,7 @@ import pytest
 from clutch_ros.control.base import make_controller
 from clutch_ros.control.empc import ExplicitMpcController, packaged_partition_path
 from clutch_ros.mpc.build import build_partition
+from clutch_ros.mpc.kernel import TreeLocator
 from clutch_ros.mpc.locate import ValueLocator
 from clutch_ros.mpc.online import OnlineSolver
 from clutch_ros.mpc.partition import (SOLVER_VERSION, PartitionError, PartitionFormatError, PartitionMismatchError,
@@ -131,3 +132,48 @@ def test_packaged_partition_covers_the_box() -> None:
     points = np.random.default_rng(99).uniform(cfg.parameter_min, cfg.parameter_max, (10000, 7))
     gaps = sum(ctrl.locator.first_move(theta)[0] is None for theta in points)
     assert gaps <= 3         # at most 0.03 % of the box volume (none measured with this seed)
+
+
+def test_compiled_tree_lookup_agrees_with_the_full_value_search() -> None:
+    """The compiled tree finds the same region, cost and first move as the numpy search over every
+    piece, at points over the whole box and along a slow path through it."""
+    p = load_partition(packaged_partition_path())
+    tree, full = TreeLocator(p), ValueLocator(p, warm_start=False)
+    assert tree.nodes > 1000 and np.median(tree.leaf_pieces) < 0.1 * full.npieces
+    lo, hi = p.center - p.halfwidth, p.center + p.halfwidth
+    rng = np.random.default_rng(3)
+    box = rng.uniform(lo, hi, (3000, lo.size))
+    walk = np.clip(np.cumsum(rng.normal(0.0, 0.002, (3000, lo.size)), axis=0) * (hi - lo) + p.center, lo, hi)
+    found = 0
+    for theta in np.vstack([box, walk]):
+        (u1, l1), (u2, l2) = tree.first_move(theta), full.first_move(theta)
+        assert l1.region == l2.region, theta
+        if l1.region >= 0:
+            found += 1
+            assert l1.cost == pytest.approx(l2.cost, rel=1e-12, abs=1e-9)
+            np.testing.assert_allclose(u1, u2, rtol=1e-12, atol=1e-9)
+        else:
+            assert u1 is None and u2 is None
+    assert found > 5000
+
+
+def test_the_tree_keeps_every_piece_that_can_be_largest() -> None:
+    """Pruning drops a piece from a box only where another piece of its sequence is provably larger."""
+    from clutch_ros.mpc.kernel import build_piece_tree
+
+    rng = np.random.default_rng(5)
+    A, d = rng.normal(size=(400, 3)), rng.normal(size=400)
+    nodes: list = []
+    leaves: list = []
+    root = build_piece_tree(A, d, [np.arange(200), np.arange(200, 400)], -np.ones(3), np.ones(3),
+                            leaf_pieces=8, max_depth=10, nodes=nodes, leaves=leaves)
+    assert len(nodes) > 10
+    for th in rng.uniform(-1, 1, (2000, 3)):
+        node = root
+        while node >= 0:
+            dim, value, left, right = nodes[node]
+            node = left if th[dim] <= value else right
+        leaf = leaves[-node - 1]
+        values = A @ th + d
+        for s, members in enumerate((np.arange(200), np.arange(200, 400))):
+            assert members[values[members].argmax()] in leaf[s]

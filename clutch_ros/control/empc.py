@@ -13,9 +13,11 @@ controller issued itself, and the drive-shaft torque reference. The clutch input
 
 * :class:`ExplicitMpcController` looks ``theta`` up in the partition built by
   ``clutch_ros build-empc`` (through the LP value function for the
-  infinity norm, :class:`~clutch_ros.mpc.locate.ValueLocator`; a search tree for
-  the quadratic cost) and applies the first move of the cheapest region that
-  contains it.
+  infinity norm: compiled, on a tree that prunes the value pieces,
+  :class:`~clutch_ros.mpc.kernel.TreeLocator`, with
+  :class:`~clutch_ros.mpc.locate.ValueLocator` as the numpy reference; a search
+  tree for the quadratic cost) and applies the first move of the cheapest region
+  that contains it.
 * :class:`OnlineMpcController` solves one convex program per admissible mode
   sequence at every step (DAQP, or HiGHS for the plain LP) and applies the
   first move of the cheapest.
@@ -50,6 +52,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ..mpc import kernel
+from ..mpc.kernel import TreeLocator
 from ..mpc.locate import PointLocator, ValueLocator
 from ..mpc.online import OnlineSolver
 from ..mpc.partition import SOLVER_VERSION, Partition, load_partition
@@ -204,7 +208,8 @@ class ExplicitMpcController(_LaunchMpc):
         self.partition_file = str(path)
         self._center, self._halfwidth = self.partition.center, self.partition.halfwidth
         if self.partition.cost_quadratic is None:
-            self.locator: ValueLocator | PointLocator = ValueLocator(self.partition)
+            self.locator: TreeLocator | ValueLocator | PointLocator = (
+                TreeLocator(self.partition) if kernel.available() else ValueLocator(self.partition))
             self._normalise = False
         else:
             self.locator = PointLocator(self.partition)
@@ -213,7 +218,7 @@ class ExplicitMpcController(_LaunchMpc):
     def reset(self) -> None:
         super().reset()
         locator = getattr(self, "locator", None)
-        if isinstance(locator, ValueLocator):
+        if isinstance(locator, (TreeLocator, ValueLocator)):
             locator.reset()
 
     def step(self, y: Measurement, ref: ReferenceSample) -> ControlOutput:
