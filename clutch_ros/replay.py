@@ -295,6 +295,8 @@ def _republish(args: argparse.Namespace) -> int:
             node.play(rate=args.rate, timing=args.timing)
             if not args.loop:
                 break
+        if not node.drain():
+            print("clutch_ros replay: not every subscriber acknowledged the last messages", file=sys.stderr)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

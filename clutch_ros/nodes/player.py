@@ -7,6 +7,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 import yaml
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -109,3 +110,9 @@ class PlayerNode(Node):
             self.publishers_by_topic[message.topic].publish(message.data)
             self.published += 1
         self._publish_clock(schedule[-1][0])
+
+    def drain(self, timeout: float = 5.0) -> bool:
+        """Wait until every reliable subscriber has acknowledged what was published; a process that
+        exits first takes the unacknowledged samples with it."""
+        publishers = list(self.publishers_by_topic.values()) + ([self.clock_pub] if self.clock_pub else [])
+        return all(pub.wait_for_all_acked(Duration(seconds=timeout)) for pub in publishers)
