@@ -3,8 +3,10 @@
 For every horizon it reports the build (time, regions, distinct first-move
 laws, mode sequences) and, at the same parameter points, the time of
 
-* the explicit lookup (:class:`~clutch_ros.mpc.locate.ValueLocator`, first move included;
-  cold at points uniform over the box, warm-started along launches in time order),
+* the explicit lookup the controller uses (:class:`~clutch_ros.mpc.kernel.TreeLocator`,
+  compiled, first move included), and its numpy reference
+  (:class:`~clutch_ros.mpc.locate.ValueLocator`: cold at points uniform over the box,
+  warm-started along launches in time order),
 * the online solve with DAQP called directly (the regularised QP, every admissible sequence),
 * the online solve with HiGHS called directly (the plain LP, every admissible sequence),
 * the same LPs through cvxpy (parameters, default solver), on a subset of the box points,
@@ -32,6 +34,7 @@ import numpy as np
 
 from clutch_ros.control.empc import design_config, launch
 from clutch_ros.mpc.build import build_partition
+from clutch_ros.mpc.kernel import TreeLocator
 from clutch_ros.mpc.locate import ValueLocator
 from clutch_ros.mpc.online import OnlineSolver, pick_cheapest
 from clutch_ros.mpc.partition import SOLVER_VERSION, Partition, load_partition, save_partition
@@ -117,21 +120,27 @@ def bench_horizon(horizon: int, partition_file: str | None, points_count: int, c
         if save_dir is not None:
             save_partition(save_dir / f"empc_n{horizon}.npz", partition)
     h = partition.header
+    started = time.perf_counter()
+    tree = TreeLocator(partition)
+    tree_seconds = time.perf_counter() - started
     cold = ValueLocator(partition, warm_start=False)
     warm = ValueLocator(partition, warm_start=True)
     box, traj = parameter_points(problem, points_count, seed)
     daqp, highs = OnlineSolver(problem, backend="daqp"), OnlineSolver(problem, backend="highs")
     every = np.vstack([box, traj])
-    moves = [cold.first_move(theta)[0] for theta in every]
+    moves = [tree.first_move(theta)[0] for theta in every]
     misses = sum(u is None for u in moves)
+    disagreements = sum(tree.locate(theta).region != cold.locate(theta).region for theta in every)
     worst = max((float(np.max(np.abs(u - daqp.solve(t).u))) for u, t in zip(moves, every) if u is not None),
                 default=float("nan"))
-    lookup = timed(cold.first_move, box, repeat=3)
+    lookup = timed(tree.first_move, box, repeat=3)
+    lookup_numpy = timed(cold.first_move, box, repeat=3)
     online_daqp = timed(daqp.solve, box, repeat=3)
     online_highs = timed(highs.solve, box)
     # In time order along launches, every solver warm-started from the previous sample.
+    lookup_traj = timed(tree.first_move, traj)
     warm.reset()
-    lookup_traj = timed(warm.first_move, traj)
+    lookup_numpy_traj = timed(warm.first_move, traj)
     daqp_traj = timed(OnlineSolver(problem, backend="daqp").solve, traj)
     highs_traj = timed(OnlineSolver(problem, backend="highs").solve, traj)
     result: dict[str, object] = {
@@ -144,18 +153,25 @@ def bench_horizon(horizon: int, partition_file: str | None, points_count: int, c
             "built_at_unix": h["built_at_unix"], "sequences": h["sequences"],
         },
         "value_pieces": cold.npieces,
+        "tree": {"nodes": tree.nodes, "leaves": tree.leaves, "build_seconds": round(tree_seconds, 2),
+                 "pieces_per_leaf_median": float(np.median(tree.leaf_pieces)),
+                 "pieces_per_leaf_max": int(tree.leaf_pieces.max())},
+        "tree_vs_full_search_region_disagreements": int(disagreements),
         "points": {"box_uniform": int(len(box)), "launch_samples_in_order": int(len(traj))},
         "points_outside_every_region": int(misses),
         "max_abs_u_difference_explicit_vs_daqp_Nm": worst,
-        "box_points": {"lookup": stats(lookup), "online_daqp_direct": stats(online_daqp),
+        "box_points": {"lookup": stats(lookup), "lookup_numpy_full_search": stats(lookup_numpy),
+                       "online_daqp_direct": stats(online_daqp),
                        "online_highs_direct": stats(online_highs)},
-        "launch_points": {"lookup_warm_started": stats(lookup_traj), "online_daqp_direct": stats(daqp_traj),
+        "launch_points": {"lookup": stats(lookup_traj), "lookup_numpy_warm_started": stats(lookup_numpy_traj),
+                          "online_daqp_direct": stats(daqp_traj),
                           "online_highs_direct": stats(highs_traj)},
     }
     ratios = {"box_daqp_over_lookup": float(np.median(online_daqp) / np.median(lookup)),
               "box_highs_over_lookup": float(np.median(online_highs) / np.median(lookup)),
               "launch_daqp_over_lookup": float(np.median(daqp_traj) / np.median(lookup_traj)),
-              "launch_highs_over_lookup": float(np.median(highs_traj) / np.median(lookup_traj))}
+              "launch_highs_over_lookup": float(np.median(highs_traj) / np.median(lookup_traj)),
+              "box_numpy_over_lookup": float(np.median(lookup_numpy) / np.median(lookup))}
     if cvxpy_count > 0:
         cv = CvxpyLp(problem)
         sub = box[:: max(1, len(box) // cvxpy_count)][:cvxpy_count]
