@@ -168,16 +168,32 @@ class PlantNode(Node):
         return duration > 0 and self.plant.stamp_ns >= round(duration * 1e9)
 
 
+MATCH_GRACE = 2.0
+"""Seconds the plant waits, once its peers are in the graph, for its writers to match every one of their readers."""
+
+
 def wait_for_peers(node: PlantNode, spinner: Spinner) -> bool:
-    """Spin until the subscribers and (unless open loop) a command publisher are there."""
+    """Spin until the subscribers and (unless open loop) a command publisher are there.
+
+    Being in the graph is not yet being matched: a sample published before a
+    reader has matched the writer is lost to it (volatile durability). So the
+    plant then waits, up to :data:`MATCH_GRACE`, until each of its publishers
+    has matched every subscription the graph shows for its topic (a reader with
+    incompatible QoS never matches, hence the bound).
+    """
     settings = node.settings.values
     deadline = time.monotonic() + settings.start_timeout
+    present_at = None
+    publishers = (node.pub_state, node.pub_clock, node.pub_twist, node.pub_accel, node.pub_status)
     while time.monotonic() < deadline:
         ready = node.count_subscribers("/driveline/joint_states") >= settings.wait_for_subscribers
         if not settings.open_loop:
             ready = ready and node.count_publishers("/clutch/command") >= 1
         if ready:
-            return True
+            present_at = time.monotonic() if present_at is None else present_at
+            matched = all(pub.get_subscription_count() >= node.count_subscribers(pub.topic_name) for pub in publishers)
+            if matched or time.monotonic() - present_at > MATCH_GRACE:
+                return True
         spinner.spin_once(timeout_sec=0.05)
     return False
 
