@@ -163,17 +163,23 @@ def test_the_tree_keeps_every_piece_that_can_be_largest() -> None:
 
     rng = np.random.default_rng(5)
     A, d = rng.normal(size=(400, 3)), rng.normal(size=400)
-    nodes: list = []
-    leaves: list = []
-    root = build_piece_tree(A, d, [np.arange(200), np.arange(200, 400)], -np.ones(3), np.ones(3),
-                            leaf_pieces=8, max_depth=10, nodes=nodes, leaves=leaves)
-    assert len(nodes) > 10
+    sequences = [np.arange(200), np.arange(200, 400)]
+    root, dims, values, left, right, leaf_ptr, items = build_piece_tree(
+        A, d, sequences, -np.ones(3), np.ones(3), leaf_pieces=8, max_depth=10)
+    assert dims.size > 10 and leaf_ptr.size - 1 == dims.size + 1
+    kept_sizes = []
     for th in rng.uniform(-1, 1, (2000, 3)):
         node = root
         while node >= 0:
-            dim, value, left, right = nodes[node]
-            node = left if th[dim] <= value else right
-        leaf = leaves[-node - 1]
-        values = A @ th + d
-        for s, members in enumerate((np.arange(200), np.arange(200, 400))):
-            assert members[values[members].argmax()] in leaf[s]
+            node = left[node] if th[dims[node]] <= values[node] else right[node]
+        leaf = items[leaf_ptr[-node - 1]:leaf_ptr[-node]]
+        at = 0
+        value = A @ th + d
+        for members in sequences:
+            count = leaf[at]
+            kept = leaf[at + 1:at + 1 + count]
+            at += 1 + count
+            kept_sizes.append(count)
+            assert members[value[members].argmax()] in kept
+        assert at == leaf.size
+    assert np.median(kept_sizes) < 20

@@ -65,46 +65,104 @@ def available() -> bool:
 
 def build_piece_tree(A: NDArray[np.float64], d: NDArray[np.float64], sequences: list[NDArray[np.int64]],
                      lo: NDArray[np.float64], hi: NDArray[np.float64], *, leaf_pieces: int = 32,
-                     max_depth: int = 12, nodes: list[tuple[int, float, int, int]] | None = None,
-                     leaves: list[list[NDArray[np.int64]]] | None = None) -> int:
-    """Grow the pruning tree of pieces ``A[k] th + d[k]`` (normalised ``th``) over the box ``[lo, hi]``.
+                     max_depth: int = 14) -> tuple[int, NDArray[np.int64], NDArray[np.float64], NDArray[np.int64],
+                                                   NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """The pruning tree of pieces ``A[k] th + d[k]`` (normalised ``th``) over the box ``[lo, hi]``.
 
-    ``sequences`` lists each sequence's piece indices. Nodes are appended to
-    ``nodes`` as ``(dimension, split value, left, right)`` (``th[dim] <= value``
-    goes left; a child ``c < 0`` is leaf ``-c - 1``) and leaves to ``leaves``
-    (the kept pieces of each sequence). Returns the root (a node index, or a
-    negative leaf reference).
+    ``sequences`` lists each sequence's piece indices. Returns the root (a node
+    index, or ``-l - 1`` for leaf ``l``), per node its ``dimension``, split
+    ``value`` (``th[dim] <= value`` goes left), ``left`` and ``right`` child
+    (the same encoding as the root), and the leaves: leaf ``l`` is
+    ``items[leaf_ptr[l]:leaf_ptr[l + 1]]``, which holds, for each sequence in
+    turn, the number of pieces it kept followed by those pieces.
     """
-    nodes = [] if nodes is None else nodes
-    leaves = [] if leaves is None else leaves
-    absA = np.abs(A)
+    members = [np.asarray(k, np.int64) for k in sequences]
+    counts = np.array([k.size for k in members], np.int64)
+    kept = np.concatenate([np.r_[c, k] for c, k in zip(counts, members)]).astype(np.int64)
+    return _grow(np.ascontiguousarray(A, dtype=np.float64), np.ascontiguousarray(d, dtype=np.float64), kept,
+                 len(members), np.asarray(lo, np.float64).copy(), np.asarray(hi, np.float64).copy(),
+                 leaf_pieces, max_depth, PRUNE_MARGIN)
 
-    def grow(lo: NDArray[np.float64], hi: NDArray[np.float64], keeps: list[NDArray[np.int64]], depth: int) -> int:
+
+def _grow(A, d, kept0, nseq, lo0, hi0, leaf_pieces, max_depth, margin):  # type: ignore[no-untyped-def]
+    """Depth-first growth of :func:`build_piece_tree`, on an explicit stack."""
+    n = A.shape[1]
+    dims, values, lefts, rights = [0], [0.0], [0], [0]  # typed by their first entry, dropped at the end
+    leaf_ptr = [0]
+    items = [0]
+    stack_lo, stack_hi, stack_kept = [lo0], [hi0], [kept0]
+    stack_depth, stack_parent, stack_side = [0], [-1], [0]
+    root = 0
+    scratch_c = np.empty(A.shape[0])
+    scratch_s = np.empty(A.shape[0])
+    while len(stack_lo) > 0:
+        lo, hi, kept = stack_lo.pop(), stack_hi.pop(), stack_kept.pop()
+        depth, parent, side = stack_depth.pop(), stack_parent.pop(), stack_side.pop()
         mid, rad = 0.5 * (lo + hi), 0.5 * (hi - lo)
-        kept = []
-        for keep in keeps:
-            if keep.size > 1:
-                centre, spread = A[keep] @ mid + d[keep], absA[keep] @ rad
-                floor = float((centre - spread).max())
-                keep = keep[centre + spread >= floor - PRUNE_MARGIN * (1.0 + abs(floor))]
-            kept.append(keep)
-        total = sum(k.size for k in kept)
-        if total <= leaf_pieces or depth >= max_depth:
-            leaves.append(kept)
-            return -len(leaves)
-        weight = sum(absA[k].sum(axis=0) for k in kept if k.size > 1) * rad
-        j = int(np.argmax(weight))
-        value = float(mid[j])
-        node = len(nodes)
-        nodes.append((j, value, 0, 0))
-        hi_left, lo_right = hi.copy(), lo.copy()
-        hi_left[j] = lo_right[j] = value
-        left = grow(lo, hi_left, kept, depth + 1)
-        right = grow(lo_right, hi, kept, depth + 1)
-        nodes[node] = (j, value, left, right)
-        return node
-
-    return grow(lo.astype(float), hi.astype(float), [np.asarray(k, np.int64) for k in sequences], 0)
+        out = np.empty(kept.size, np.int64)
+        weight = np.zeros(n)
+        q, pos, total = 0, 0, 0
+        for _ in range(nseq):
+            count = kept[q]
+            q += 1
+            floor = -np.inf
+            for t in range(count):
+                k = kept[q + t]
+                c, sp = d[k], 0.0
+                for j in range(n):
+                    c += A[k, j] * mid[j]
+                    sp += abs(A[k, j]) * rad[j]
+                scratch_c[k], scratch_s[k] = c, sp
+                floor = max(floor, c - sp)
+            threshold = floor - margin * (1.0 + abs(floor))
+            at = pos
+            pos += 1
+            m = 0
+            for t in range(count):
+                k = kept[q + t]
+                if count == 1 or scratch_c[k] + scratch_s[k] >= threshold:
+                    out[pos] = k
+                    pos += 1
+                    m += 1
+            out[at] = m
+            total += m
+            if m > 1:
+                for t in range(at + 1, pos):
+                    k = out[t]
+                    for j in range(n):
+                        weight[j] += abs(A[k, j]) * rad[j]
+            q += count
+        out = out[:pos]
+        if total <= leaf_pieces or depth >= max_depth or weight.max() <= 0.0:
+            ref = -len(leaf_ptr)
+            for t in range(out.size):
+                items.append(out[t])
+            leaf_ptr.append(len(items) - 1)
+        else:
+            j = int(np.argmax(weight))
+            ref = len(dims) - 1
+            dims.append(j)
+            values.append(mid[j])
+            lefts.append(0)
+            rights.append(0)
+            hi_left, lo_right = hi.copy(), lo.copy()
+            hi_left[j] = mid[j]
+            lo_right[j] = mid[j]
+            for branch in range(2):
+                stack_lo.append(lo_right if branch == 0 else lo)
+                stack_hi.append(hi if branch == 0 else hi_left)
+                stack_kept.append(out)
+                stack_depth.append(depth + 1)
+                stack_parent.append(ref)
+                stack_side.append(1 - branch)
+        if parent < 0:
+            root = ref
+        elif side == 0:
+            lefts[parent + 1] = ref
+        else:
+            rights[parent + 1] = ref
+    return (root, np.array(dims[1:], np.int64), np.array(values[1:]), np.array(lefts[1:], np.int64),
+            np.array(rights[1:], np.int64), np.array(leaf_ptr, np.int64), np.array(items[1:], np.int64))
 
 
 def _lookup(theta: NDArray[np.float64], F: NDArray[np.float64], I: NDArray[np.int64],  # noqa: E741
@@ -208,6 +266,7 @@ def _in_group(theta, F, I, g, n, groups):  # type: ignore[no-untyped-def]  # noq
 
 
 if numba is not None:
+    _grow = numba.njit(cache=True)(_grow)
     _in_group = numba.njit(cache=True, nogil=True)(_in_group)
     lookup = numba.njit(cache=True, nogil=True)(_lookup)
 else:  # pragma: no cover
@@ -221,7 +280,7 @@ class TreeLocator:
     (:meth:`in_box`). See the module doc for the method.
     """
 
-    def __init__(self, partition: Partition, *, leaf_pieces: int = 32, max_depth: int = 12) -> None:
+    def __init__(self, partition: Partition, *, leaf_pieces: int = 32, max_depth: int = 14) -> None:
         if numba is None:  # pragma: no cover
             raise RuntimeError("the compiled locator needs numba")
         values = ValueLocator(partition, warm_start=False)
@@ -234,9 +293,9 @@ class TreeLocator:
         P, Pb = values._P, values._b
         A_n, d_n = P * h, P @ c + Pb
         eta_n = float(np.clip((values._eta - c[1]) / h[1], -1.0, 1.0))
-        nodes: list[tuple[int, float, int, int]] = []
-        leaves: list[list[NDArray[np.int64]]] = []
         roots, ranges, block_ranges = [], [], [0]
+        dims_parts, value_parts, left_parts, right_parts, ptr_parts, item_parts = [], [], [], [], [], []
+        nodes = leaves = items = 0
         for block, (_, _, spans) in enumerate(values._blocks):
             lo, hi = -np.ones(n), np.ones(n)
             if block == 0:
@@ -246,14 +305,30 @@ class TreeLocator:
             sequences = [np.arange(offset, offset + (b - a)) for _, a, b, offset in spans]
             ranges.extend(sequences)
             block_ranges.append(len(ranges))
-            roots.append(build_piece_tree(A_n, d_n, sequences, lo, hi, leaf_pieces=leaf_pieces,
-                                          max_depth=max_depth, nodes=nodes, leaves=leaves))
-        self.nodes, self.leaves = len(nodes), len(leaves)
-        self.leaf_pieces = np.array([sum(k.size for k in leaf) for leaf in leaves])
-        leaf_items = [np.concatenate([np.r_[k.size, k] for k in leaf]).astype(np.int64) if leaf else
-                      np.zeros(0, np.int64) for leaf in leaves]
-        leaf_ptr = np.concatenate([[0], np.cumsum([x.size for x in leaf_items])]).astype(np.int64)
-        node_arr = np.array(nodes, dtype=float).reshape(-1, 4)
+            root, dims, split, left, right, leaf_ptr, leaf_items = build_piece_tree(
+                A_n, d_n, sequences, lo, hi, leaf_pieces=leaf_pieces, max_depth=max_depth)
+
+            def moved(ref: NDArray[np.int64] | int) -> NDArray[np.int64]:
+                ref = np.asarray(ref, np.int64)
+                return np.where(ref >= 0, ref + nodes, ref - leaves)
+
+            roots.append(int(moved(root)))
+            dims_parts.append(dims)
+            value_parts.append(split)
+            left_parts.append(moved(left))
+            right_parts.append(moved(right))
+            ptr_parts.append(leaf_ptr[:-1] + items)
+            item_parts.append(leaf_items)
+            nodes, leaves, items = nodes + dims.size, leaves + leaf_ptr.size - 1, items + leaf_items.size
+        self.nodes, self.leaves = nodes, leaves
+        leaf_ptr = np.concatenate([*ptr_parts, [items]]).astype(np.int64)
+        all_items = np.concatenate(item_parts).astype(np.int64)
+        # Pieces per leaf: every entry but the per-sequence counts.
+        counts_per_leaf = np.diff(leaf_ptr)
+        self.leaf_pieces = counts_per_leaf - np.repeat(np.diff(block_ranges), [part.size for part in ptr_parts])
+        node_dims = np.concatenate(dims_parts).astype(np.int64)
+        node_values = np.concatenate(value_parts)
+        node_left, node_right = np.concatenate(left_parts), np.concatenate(right_parts)
         gptr, gregions = [0], []
         rlo, rhi = np.zeros(p.nregions, np.int64), np.zeros(p.nregions, np.int64)
         rows_A, rows_b, at = [], [], 0
@@ -273,11 +348,9 @@ class TreeLocator:
         slack = 1e-7 * (1.0 + np.abs(lower) + np.abs(upper))
         lower, upper = lower - slack, upper + slack
         # Split values in the physical parameter: th[j] <= v  <=>  theta[j] <= c[j] + h[j] v.
-        dims = node_arr[:, 0].astype(np.int64)
-        int_parts = [np.zeros(0, np.int64), dims, node_arr[:, 2].astype(np.int64), node_arr[:, 3].astype(np.int64),
-                     leaf_ptr, np.concatenate(leaf_items) if leaf_items else np.zeros(0, np.int64),
+        int_parts = [np.zeros(0, np.int64), node_dims, node_left, node_right, leaf_ptr, all_items,
                      np.asarray(gptr, np.int64), np.asarray(gregions, np.int64), rlo, rhi]
-        float_parts = [c[dims] + h[dims] * node_arr[:, 1], P.ravel(), Pb, np.vstack(rows_A).ravel(),
+        float_parts = [c[node_dims] + h[node_dims] * node_values, P.ravel(), Pb, np.vstack(rows_A).ravel(),
                        np.concatenate(rows_b), values._law_K.ravel(), values._law_k.ravel(),
                        lower.ravel(), upper.ravel(), np.array([values._eta])]
         header = np.zeros(_HEADER, np.int64)

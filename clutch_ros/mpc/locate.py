@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -63,9 +63,11 @@ class _Leaf:
         self.order = np.argsort((upper - lower).mean(axis=0)).tolist() if len(regions) else []
 
 
-@dataclasses.dataclass(frozen=True)
-class Location:
-    """Where a parameter point fell: ``region`` (-1 outside every region) and its ``cost``."""
+class Location(NamedTuple):
+    """Where a parameter point fell: ``region`` (-1 outside every region) and its ``cost``.
+
+    A named tuple: made once per lookup, where a frozen dataclass would cost more than
+    the compiled lookup's own work."""
 
     region: int
     cost: float
