@@ -5,8 +5,8 @@ laws, mode sequences) and, at the same parameter points, the time of
 
 * the explicit lookup the controller uses (:class:`~clutch_ros.mpc.kernel.TreeLocator`,
   compiled, first move included), and its numpy reference
-  (:class:`~clutch_ros.mpc.locate.ValueLocator`: cold at points uniform over the box,
-  warm-started along launches in time order),
+  (:class:`~clutch_ros.mpc.locate.ValueLocator`), both cold at points uniform over the box
+  and warm-started along launches in time order,
 * the online solve with DAQP called directly (the regularised QP, every admissible sequence),
 * the online solve with HiGHS called directly (the plain LP, every admissible sequence),
 * the same LPs through cvxpy (parameters, default solver), on a subset of the box points,
@@ -121,8 +121,9 @@ def bench_horizon(horizon: int, partition_file: str | None, points_count: int, c
             save_partition(save_dir / f"empc_n{horizon}.npz", partition)
     h = partition.header
     started = time.perf_counter()
-    tree = TreeLocator(partition)
+    tree = TreeLocator(partition, warm_start=False)
     tree_seconds = time.perf_counter() - started
+    tree_warm = TreeLocator(partition, warm_start=True)
     cold = ValueLocator(partition, warm_start=False)
     warm = ValueLocator(partition, warm_start=True)
     box, traj = parameter_points(problem, points_count, seed)
@@ -138,7 +139,8 @@ def bench_horizon(horizon: int, partition_file: str | None, points_count: int, c
     online_daqp = timed(daqp.solve, box, repeat=3)
     online_highs = timed(highs.solve, box)
     # In time order along launches, every solver warm-started from the previous sample.
-    lookup_traj = timed(tree.first_move, traj)
+    tree_warm.reset()
+    lookup_traj = timed(tree_warm.first_move, traj)
     warm.reset()
     lookup_numpy_traj = timed(warm.first_move, traj)
     daqp_traj = timed(OnlineSolver(problem, backend="daqp").solve, traj)
@@ -163,7 +165,7 @@ def bench_horizon(horizon: int, partition_file: str | None, points_count: int, c
         "box_points": {"lookup": stats(lookup), "lookup_numpy_full_search": stats(lookup_numpy),
                        "online_daqp_direct": stats(online_daqp),
                        "online_highs_direct": stats(online_highs)},
-        "launch_points": {"lookup": stats(lookup_traj), "lookup_numpy_warm_started": stats(lookup_numpy_traj),
+        "launch_points": {"lookup_warm_started": stats(lookup_traj), "lookup_numpy_warm_started": stats(lookup_numpy_traj),
                           "online_daqp_direct": stats(daqp_traj),
                           "online_highs_direct": stats(highs_traj)},
     }

@@ -138,23 +138,28 @@ def test_compiled_tree_lookup_agrees_with_the_full_value_search() -> None:
     """The compiled tree finds the same region, cost and first move as the numpy search over every
     piece, at points over the whole box and along a slow path through it."""
     p = load_partition(packaged_partition_path())
-    tree, full = TreeLocator(p), ValueLocator(p, warm_start=False)
+    tree, full = TreeLocator(p, warm_start=False), ValueLocator(p, warm_start=False)
     assert tree.nodes > 1000 and np.median(tree.leaf_pieces) < 0.1 * full.npieces
     lo, hi = p.center - p.halfwidth, p.center + p.halfwidth
     rng = np.random.default_rng(3)
     box = rng.uniform(lo, hi, (3000, lo.size))
+    # A slow random walk, cold and then warm-started: consecutive points mostly share their regions.
     walk = np.clip(np.cumsum(rng.normal(0.0, 0.002, (3000, lo.size)), axis=0) * (hi - lo) + p.center, lo, hi)
     found = 0
-    for theta in np.vstack([box, walk]):
-        (u1, l1), (u2, l2) = tree.first_move(theta), full.first_move(theta)
-        assert l1.region == l2.region, theta
-        if l1.region >= 0:
-            found += 1
-            assert l1.cost == pytest.approx(l2.cost, rel=1e-12, abs=1e-9)
-            np.testing.assert_allclose(u1, u2, rtol=1e-12, atol=1e-9)
-        else:
-            assert u1 is None and u2 is None
-    assert found > 5000
+    for points, warm in ((box, False), (walk, False), (walk, True)):
+        tree.warm_start = full.warm_start = warm
+        tree.reset()
+        full.reset()
+        for theta in points:
+            (u1, l1), (u2, l2) = tree.first_move(theta), full.first_move(theta)
+            assert l1.region == l2.region, theta
+            if l1.region >= 0:
+                found += 1
+                assert l1.cost == pytest.approx(l2.cost, rel=1e-12, abs=1e-9)
+                np.testing.assert_allclose(u1, u2, rtol=1e-12, atol=1e-9)
+            else:
+                assert u1 is None and u2 is None
+    assert found > 8000
 
 
 def test_the_tree_keeps_every_piece_that_can_be_largest() -> None:

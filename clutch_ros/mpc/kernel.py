@@ -20,7 +20,9 @@ near the point.
 * Online, one descent of the tree (scalar comparisons) to the leaf, then the
   :class:`~clutch_ros.mpc.locate.ValueLocator` steps on the leaf's pieces only:
   the largest piece of each sequence, the halfspace test of its regions (with
-  the same near-tie fallback), the cheapest sequence, its first-move law.
+  the same near-tie fallback), the cheapest sequence, its first-move law. With
+  the warm start, each sequence first tests the region it returned on the
+  previous call, as ValueLocator does, and searches only if that test fails.
 
 Dropping a piece only where it is provably not the maximum keeps the answer of
 the full search. The lookup is one machine-code function (numba, cached on disk
@@ -53,7 +55,7 @@ PRUNE_MARGIN = 1e-8
 """Relative margin a piece's top must fall below the largest bottom before it is dropped from a box."""
 
 # Integer header: sizes, then the offsets of each array in the integer and the float arrays.
-(_N, _NU, _ROOT0, _ROOT1, _R0, _R1, _R2, _I_RANGES, _I_SPLIT_DIM, _I_LEFT, _I_RIGHT, _I_LEAF_PTR, _I_ITEMS,
+(_N, _NU, _ROOT0, _ROOT1, _R0, _R1, _R2, _I_RPIECE, _I_SPLIT_DIM, _I_LEFT, _I_RIGHT, _I_LEAF_PTR, _I_ITEMS,
  _I_GPTR, _I_GREGIONS, _I_RLO, _I_RHI, _F_SPLIT, _F_P, _F_PB, _F_ROWS_A, _F_ROWS_B, _F_LAW_K, _F_LAW_k,
  _F_LOWER, _F_UPPER, _F_ETA) = range(27)
 _HEADER = 27
@@ -166,8 +168,13 @@ def _grow(A, d, kept0, nseq, lo0, hi0, leaf_pieces, max_depth, margin):  # type:
 
 
 def _lookup(theta: NDArray[np.float64], F: NDArray[np.float64], I: NDArray[np.int64],  # noqa: E741
-            u: NDArray[np.float64]) -> tuple[int, float]:
-    """Region (-1 if none) and cost at the physical parameter ``theta``; the first move goes to ``u``."""
+            last: NDArray[np.int64], warm: bool, u: NDArray[np.float64]) -> tuple[int, float]:
+    """Region (-1 if none) and cost at the physical parameter ``theta``; the first move goes to ``u``.
+
+    With ``warm``, ``last[i]`` is the region sequence ``i`` returned on the previous call: if it
+    still contains ``theta`` it is the answer for that sequence (a sequence's regions do not
+    overlap), and the search is skipped. ``last`` is updated either way.
+    """
     n, nu = I[_N], I[_NU]
     split_dim, left, right, split = I[_I_SPLIT_DIM], I[_I_LEFT], I[_I_RIGHT], I[_F_SPLIT]
     block = 0 if theta[1] >= F[I[_F_ETA]] else 1
@@ -178,7 +185,17 @@ def _lookup(theta: NDArray[np.float64], F: NDArray[np.float64], I: NDArray[np.in
     P, Pb = I[_F_P], I[_F_PB]
     groups = (I[_I_GPTR], I[_I_GREGIONS], I[_I_RLO], I[_I_RHI], I[_F_ROWS_A], I[_F_ROWS_B], I[_F_LOWER], I[_F_UPPER])
     best_region, best_cost = -1, np.inf
-    for _ in range(I[_R0 + block], I[_R0 + block + 1]):
+    for ri in range(I[_R0 + block], I[_R0 + block + 1]):
+        r = last[ri] if warm else -1
+        if r >= 0 and _inside(theta, F, I, r, n, groups):
+            k = I[I[_I_RPIECE] + r]
+            top = F[Pb + k]
+            for j in range(n):
+                top += F[P + k * n + j] * theta[j]
+            pos += 1 + I[pos]
+            if top < best_cost - TIE_TOLERANCE * (1.0 + abs(top)):
+                best_region, best_cost = r, top
+            continue
         count = I[pos]
         first = pos + 1
         pos += 1 + count
@@ -192,6 +209,7 @@ def _lookup(theta: NDArray[np.float64], F: NDArray[np.float64], I: NDArray[np.in
             if v > top:
                 g, top = k, v
         if g < 0:
+            last[ri] = -1
             continue
         r = _in_group(theta, F, I, g, n, groups)
         if r < 0:
@@ -225,6 +243,7 @@ def _lookup(theta: NDArray[np.float64], F: NDArray[np.float64], I: NDArray[np.in
                     if r >= 0:
                         top = -near[order[q]]
                         break
+        last[ri] = r
         if r >= 0 and top < best_cost - TIE_TOLERANCE * (1.0 + abs(top)):
             best_region, best_cost = r, top
     if best_region >= 0:
@@ -238,35 +257,37 @@ def _lookup(theta: NDArray[np.float64], F: NDArray[np.float64], I: NDArray[np.in
     return best_region, best_cost
 
 
+def _inside(theta, F, I, r, n, groups):  # type: ignore[no-untyped-def]  # noqa: E741
+    """Whether region ``r`` contains ``theta``: its bounding box, then its halfspaces."""
+    _, _, rlo, rhi, rows_A, rows_b, lower, upper = groups
+    box = r * n
+    for j in range(n):
+        x = theta[j]
+        if x < F[lower + box + j] or x > F[upper + box + j]:
+            return False
+    for row in range(I[rlo + r], I[rhi + r]):
+        excess = -F[rows_b + row]
+        base = rows_A + row * n
+        for j in range(n):
+            excess += F[base + j] * theta[j]
+        if excess > INSIDE_TOL:
+            return False
+    return True
+
+
 def _in_group(theta, F, I, g, n, groups):  # type: ignore[no-untyped-def]  # noqa: E741
     """The first region of piece ``g`` that contains ``theta``, or -1."""
-    gptr, gregions, rlo, rhi, rows_A, rows_b, lower, upper = groups
+    gptr, gregions = groups[0], groups[1]
     for q in range(I[gptr + g], I[gptr + g + 1]):
         r = I[gregions + q]
-        box = r * n
-        inside = True
-        for j in range(n):
-            x = theta[j]
-            if x < F[lower + box + j] or x > F[upper + box + j]:
-                inside = False
-                break
-        if not inside:
-            continue
-        for row in range(I[rlo + r], I[rhi + r]):
-            excess = -F[rows_b + row]
-            base = rows_A + row * n
-            for j in range(n):
-                excess += F[base + j] * theta[j]
-            if excess > INSIDE_TOL:
-                inside = False
-                break
-        if inside:
+        if _inside(theta, F, I, r, n, groups):
             return r
     return -1
 
 
 if numba is not None:
     _grow = numba.njit(cache=True)(_grow)
+    _inside = numba.njit(cache=True, nogil=True)(_inside)
     _in_group = numba.njit(cache=True, nogil=True)(_in_group)
     lookup = numba.njit(cache=True, nogil=True)(_lookup)
 else:  # pragma: no cover
@@ -280,10 +301,12 @@ class TreeLocator:
     (:meth:`in_box`). See the module doc for the method.
     """
 
-    def __init__(self, partition: Partition, *, leaf_pieces: int = 32, max_depth: int = 14) -> None:
+    def __init__(self, partition: Partition, *, warm_start: bool = True, leaf_pieces: int = 32,
+                 max_depth: int = 14) -> None:
         if numba is None:  # pragma: no cover
             raise RuntimeError("the compiled locator needs numba")
         values = ValueLocator(partition, warm_start=False)
+        self.warm_start = warm_start
         self.partition = p = partition
         c, h = p.center, p.halfwidth
         self._lo, self._hi = values._lo, values._hi
@@ -329,7 +352,7 @@ class TreeLocator:
         node_dims = np.concatenate(dims_parts).astype(np.int64)
         node_values = np.concatenate(value_parts)
         node_left, node_right = np.concatenate(left_parts), np.concatenate(right_parts)
-        gptr, gregions = [0], []
+        gptr, gregions, rpiece = [0], [], np.full(p.nregions, -1, np.int64)
         rlo, rhi = np.zeros(p.nregions, np.int64), np.zeros(p.nregions, np.int64)
         rows_A, rows_b, at = [], [], 0
         volume = np.prod(p.upper - p.lower, axis=1)
@@ -337,6 +360,7 @@ class TreeLocator:
             ends = list(starts[1:].tolist()) + [A.shape[0]]
             for r, a, e in zip(regions, starts.tolist(), ends):
                 rlo[r], rhi[r] = at + a, at + e
+                rpiece[r] = len(gptr) - 1
             # Larger regions first: a point inside the piece's regions is found after fewer tests.
             gregions.extend(sorted((int(r) for r in regions), key=lambda r: -volume[r]))
             gptr.append(len(gregions))
@@ -348,7 +372,7 @@ class TreeLocator:
         slack = 1e-7 * (1.0 + np.abs(lower) + np.abs(upper))
         lower, upper = lower - slack, upper + slack
         # Split values in the physical parameter: th[j] <= v  <=>  theta[j] <= c[j] + h[j] v.
-        int_parts = [np.zeros(0, np.int64), node_dims, node_left, node_right, leaf_ptr, all_items,
+        int_parts = [rpiece, node_dims, node_left, node_right, leaf_ptr, all_items,
                      np.asarray(gptr, np.int64), np.asarray(gregions, np.int64), rlo, rhi]
         float_parts = [c[node_dims] + h[node_dims] * node_values, P.ravel(), Pb, np.vstack(rows_A).ravel(),
                        np.concatenate(rows_b), values._law_K.ravel(), values._law_k.ravel(),
@@ -356,7 +380,7 @@ class TreeLocator:
         header = np.zeros(_HEADER, np.int64)
         header[[_N, _NU, _ROOT0, _ROOT1, _R0, _R1, _R2]] = [n, nu, *roots, *block_ranges]
         offset = _HEADER
-        for slot, part in zip(range(_I_RANGES, _I_RHI + 1), int_parts):
+        for slot, part in zip(range(_I_RPIECE, _I_RHI + 1), int_parts):
             header[slot] = offset
             offset += part.size
         offset = 0
@@ -366,21 +390,24 @@ class TreeLocator:
         self._ints = np.ascontiguousarray(np.concatenate([header, *int_parts]), dtype=np.int64)
         self._floats = np.ascontiguousarray(np.concatenate(float_parts), dtype=np.float64)
         self._u = np.zeros(nu)
+        self._last = np.full(len(ranges), -1, np.int64)
         self.npieces = values.npieces
-        lookup(np.ascontiguousarray(c, dtype=np.float64), self._floats, self._ints, self._u)  # compile (or load) now
+        lookup(np.ascontiguousarray(c, dtype=np.float64), self._floats, self._ints, self._last, False, self._u)
+        # (that first call compiled the lookup, or loaded it from numba's cache)
 
     def reset(self) -> None:
-        """Nothing to forget: every call starts from the root."""
+        """Forget the regions of the previous call (the warm start)."""
+        self._last[:] = -1
 
     def in_box(self, theta: NDArray[np.float64]) -> bool:
         return bool((theta >= self._lo).all() and (theta <= self._hi).all())
 
     def locate(self, theta: NDArray[np.float64]) -> Location:
         """Region of least cost containing ``theta`` (region -1 if none), and its cost."""
-        region, cost = lookup(theta, self._floats, self._ints, self._u)
+        region, cost = lookup(theta, self._floats, self._ints, self._last, self.warm_start, self._u)
         return Location(region, cost)
 
     def first_move(self, theta: NDArray[np.float64]) -> tuple[NDArray[np.float64] | None, Location]:
         """First move ``u_0`` (Nm) at ``theta``, and where it was found."""
-        region, cost = lookup(theta, self._floats, self._ints, self._u)
+        region, cost = lookup(theta, self._floats, self._ints, self._last, self.warm_start, self._u)
         return (self._u.copy() if region >= 0 else None), Location(region, cost)
