@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
@@ -73,11 +75,17 @@ class StackProbe:
         self.strategy = strategy
         self.future = None
         self.client = peer.node.create_client(SetParameters, "/controller/set_parameters")
-        peer.node.create_subscription(JointState, "/clutch/command", self._on_command, messages.DATA_QOS)
+        # A passive observer of a lock-step run at 10x real time or more takes one message per
+        # executor pass: its queues must hold the whole run, as the recorder's do.
+        qos = messages.LOCKSTEP_QOS
+        self.subscriptions = [
+            peer.node.create_subscription(JointState, "/clutch/command", self._on_command, qos),
+            peer.node.create_subscription(DiagnosticArray, "/controller/status", self._on_status, qos)]
         peer.node.create_subscription(JointState, "/driveline/joint_states",
-                                      lambda m: self.states.append(messages.stamp_ns(m.header.stamp)),
-                                      messages.DATA_QOS)
-        peer.node.create_subscription(DiagnosticArray, "/controller/status", self._on_status, messages.DATA_QOS)
+                                      lambda m: self.states.append(messages.stamp_ns(m.header.stamp)), qos)
+
+    def hears_the_controller(self) -> bool:
+        return all(sub.get_publisher_count() >= 1 for sub in self.subscriptions)
 
     def _on_command(self, msg: JointState) -> None:
         effort = dict(zip(msg.name, msg.effort))
@@ -93,14 +101,30 @@ class StackProbe:
 
 @pytest.mark.slow
 def test_live_switch_is_bumpless_logged_and_every_state_answered_once(nodes, ros_peer):
+    from clutch_ros.nodes.spinner import Spinner
+
     probe = StackProbe(ros_peer, switch_at_ns=600_000_000, strategy="pwlq")
+    # Each wait of the probe takes every message that is ready, as the nodes' do.
+    spinner = Spinner(ros_peer.node, ros_peer.executor)
+
+    def spin_until(predicate, timeout: float) -> bool:  # type: ignore[no-untyped-def]
+        end = time.monotonic() + timeout
+        while time.monotonic() < end and not predicate():
+            spinner.spin_once(timeout_sec=0.01)
+        return bool(predicate())
+
     nodes.start("reference", name="reference")
     controller = nodes.start("controller", "--ros-args", "-p", "strategy:=pi", name="controller")
-    assert ros_peer.spin_until(lambda: probe.client.service_is_ready(), timeout=30.0), controller.output()
-    plant = nodes.start("plant", "--ros-args", "-p", "mode:=lockstep", "-p", "duration:=1.5",
+    assert spin_until(lambda: probe.client.service_is_ready() and probe.hears_the_controller(), timeout=30.0), \
+        controller.output()
+    # Real time: the switch request leaves the probe at a known point of the launch. In lock-step
+    # (10x real time or more) a probe on a busy machine can hear 0.6 s only after the launch ended.
+    plant = nodes.start("plant", "--ros-args", "-p", "mode:=realtime", "-p", "duration:=1.5",
                         "-p", "wait_for_subscribers:=2", name="plant")
-    assert ros_peer.spin_until(lambda: not plant.alive(), timeout=90.0), plant.output()
-    ros_peer.spin_for(0.5)
+    assert spin_until(lambda: not plant.alive(), timeout=90.0), plant.output()
+    end = time.monotonic() + 0.5
+    while time.monotonic() < end:
+        spinner.spin_once(timeout_sec=0.01)
     assert plant.wait(5) == 0, plant.output()
     assert probe.future is not None and probe.future.done()
     assert probe.future.result().results[0].successful
@@ -110,7 +134,9 @@ def test_live_switch_is_bumpless_logged_and_every_state_answered_once(nodes, ros
     assert set(stamps) >= set(range(0, 1_500_000_000, 10_000_000)), "a state went unanswered"
 
     strategies = [(t, s["strategy"]) for t, s in probe.status]
-    switch_ns = next(t for t, name in strategies if name == "pwlq")
+    switch_ns = next((t for t, name in strategies if name == "pwlq"), None)
+    assert switch_ns is not None and switch_ns < 1_000_000_000, ("the switch must land well inside the slip phase",
+                                                                 switch_ns)
     assert all(name == "pi" for t, name in strategies if t < switch_ns)
     assert all(name == "pwlq" for t, name in strategies if t >= switch_ns)
     assert int(probe.status[-1][1]["switches"]) == 1
