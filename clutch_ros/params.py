@@ -307,6 +307,9 @@ class PlantNodeParams(ParamsBase):
     duration: float = spec(0.0, "simulated time after which the plant stops and the node exits; 0 runs until stopped",
                            unit="s", lo=0.0, hi=86400.0)
     open_loop: bool = spec(False, "drive the plant with the built-in open-loop launch profile instead of /clutch/command")
+    lockstep_speed_limit: float = spec(0.0, "in lock-step, the most times real time the plant may run (to watch a run, "
+                                       "or give a slow observer time); 0 runs as fast as the controller answers",
+                                       lo=0.0, hi=1000.0)
     wait_for_subscribers: int = spec(1, "subscribers of /driveline/joint_states to wait for before the first sample",
                                      lo=0, hi=100)
     start_timeout: float = spec(60.0, "longest wait for subscribers and the controller before giving up",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import time
 
 import numpy as np
@@ -117,17 +118,21 @@ def test_live_switch_is_bumpless_logged_and_every_state_answered_once(nodes, ros
     controller = nodes.start("controller", "--ros-args", "-p", "strategy:=pi", name="controller")
     assert spin_until(lambda: probe.client.service_is_ready() and probe.hears_the_controller(), timeout=30.0), \
         controller.output()
-    # Real time: the switch request leaves the probe at a known point of the launch. In lock-step
-    # (10x real time or more) a probe on a busy machine can hear 0.6 s only after the launch ended.
-    plant = nodes.start("plant", "--ros-args", "-p", "mode:=realtime", "-p", "duration:=1.5",
-                        "-p", "wait_for_subscribers:=2", name="plant")
+    # Lock-step, so that every state is answered, held to real time: unpaced (10x or more) a probe
+    # on a busy machine can hear the 0.6 s command only after the launch has ended.
+    plant = nodes.start("plant", "--ros-args", "-p", "mode:=lockstep", "-p", "duration:=1.5",
+                        "-p", "lockstep_speed_limit:=1.0", "-p", "wait_for_subscribers:=2", name="plant")
     assert spin_until(lambda: not plant.alive(), timeout=90.0), plant.output()
     end = time.monotonic() + 0.5
     while time.monotonic() < end:
         spinner.spin_once(timeout_sec=0.01)
     assert plant.wait(5) == 0, plant.output()
-    assert probe.future is not None and probe.future.done()
+    heard = (f"{len(probe.states)} states and {len(probe.commands)} commands heard, last command "
+             f"{probe.commands[-1][0] if probe.commands else None}")
+    assert probe.future is not None and probe.future.done(), heard + "\n" + plant.output() + controller.output()
     assert probe.future.result().results[0].successful
+    speed = re.search(r"\(([0-9.]+)x real time\)", plant.output())
+    assert speed is not None and float(speed.group(1)) <= 1.05, plant.output()  # lockstep_speed_limit held
 
     stamps = [c[0] for c in probe.commands]
     assert stamps == sorted(set(stamps)), "a state was answered twice or out of order"

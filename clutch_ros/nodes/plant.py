@@ -201,7 +201,14 @@ def wait_for_peers(node: PlantNode, spinner: Spinner) -> bool:
 def run_lockstep(node: PlantNode, spinner: Spinner) -> None:
     """Advance one sample each time the command stamped for the current sample has arrived."""
     started = node.settings.values.open_loop
+    wall_start = time.monotonic_ns()
     while node.context.ok() and not node.finished():
+        limit = node.settings.values.lockstep_speed_limit
+        if limit > 0.0:
+            # Not ahead of `limit` times real time: sample k goes out no earlier than k dt / limit.
+            due = wall_start + round(node.stamp_ns / limit)
+            while time.monotonic_ns() < due:
+                spinner.spin_once(timeout_sec=(due - time.monotonic_ns()) * 1e-9)
         node.publish()
         if not node.settings.values.open_loop:
             published = time.monotonic_ns()
