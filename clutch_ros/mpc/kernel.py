@@ -188,10 +188,7 @@ def _lookup(theta: NDArray[np.float64], F: NDArray[np.float64], I: NDArray[np.in
     for ri in range(I[_R0 + block], I[_R0 + block + 1]):
         r = last[ri] if warm else -1
         if r >= 0 and _inside(theta, F, I, r, n, groups):
-            k = I[I[_I_RPIECE] + r]
-            top = F[Pb + k]
-            for j in range(n):
-                top += F[P + k * n + j] * theta[j]
+            top = _piece_value(theta, F, P, Pb, I[I[_I_RPIECE] + r], n)
             pos += 1 + I[pos]
             if top < best_cost - TIE_TOLERANCE * (1.0 + abs(top)):
                 best_region, best_cost = r, top
@@ -202,10 +199,7 @@ def _lookup(theta: NDArray[np.float64], F: NDArray[np.float64], I: NDArray[np.in
         g, top = -1, -np.inf
         for q in range(first, first + count):
             k = I[q]
-            v = F[Pb + k]
-            row = P + k * n
-            for j in range(n):
-                v += F[row + j] * theta[j]
+            v = _piece_value(theta, F, P, Pb, k, n)
             if v > top:
                 g, top = k, v
         if g < 0:
@@ -218,11 +212,7 @@ def _lookup(theta: NDArray[np.float64], F: NDArray[np.float64], I: NDArray[np.in
             m = 0
             for q in range(first, first + count):
                 k = I[q]
-                v = F[Pb + k]
-                row = P + k * n
-                for j in range(n):
-                    v += F[row + j] * theta[j]
-                if v >= floor and k != g:
+                if k != g and _piece_value(theta, F, P, Pb, k, n) >= floor:
                     m += 1
             if m:
                 near = np.empty(m)
@@ -230,11 +220,8 @@ def _lookup(theta: NDArray[np.float64], F: NDArray[np.float64], I: NDArray[np.in
                 m = 0
                 for q in range(first, first + count):
                     k = I[q]
-                    v = F[Pb + k]
-                    row = P + k * n
-                    for j in range(n):
-                        v += F[row + j] * theta[j]
-                    if v >= floor and k != g:
+                    v = _piece_value(theta, F, P, Pb, k, n)
+                    if k != g and v >= floor:
                         near[m], ks[m] = -v, k
                         m += 1
                 order = np.argsort(near)
@@ -255,6 +242,15 @@ def _lookup(theta: NDArray[np.float64], F: NDArray[np.float64], I: NDArray[np.in
                 acc += F[oK + i * n + j] * theta[j]
             u[i] = acc
     return best_region, best_cost
+
+
+def _piece_value(theta, F, P, Pb, k, n):  # type: ignore[no-untyped-def]
+    """Value of piece ``k`` at ``theta``."""
+    v = F[Pb + k]
+    row = P + k * n
+    for j in range(n):
+        v += F[row + j] * theta[j]
+    return v
 
 
 def _inside(theta, F, I, r, n, groups):  # type: ignore[no-untyped-def]  # noqa: E741
@@ -287,6 +283,7 @@ def _in_group(theta, F, I, g, n, groups):  # type: ignore[no-untyped-def]  # noq
 
 if numba is not None:
     _grow = numba.njit(cache=True)(_grow)
+    _piece_value = numba.njit(cache=True, nogil=True, inline="always")(_piece_value)
     _inside = numba.njit(cache=True, nogil=True)(_inside)
     _in_group = numba.njit(cache=True, nogil=True)(_in_group)
     lookup = numba.njit(cache=True, nogil=True)(_lookup)
