@@ -163,6 +163,11 @@ class PlantNode(Node):
             command = self.disturbance(self.plant.stamp_ns * 1e-9, command)
         self.sample = self.plant.step(command)
 
+    @property
+    def sample_publishers(self) -> tuple[Any, ...]:
+        """The publishers of every sample (the latched launch topic is not one)."""
+        return (self.pub_state, self.pub_clock, self.pub_twist, self.pub_accel, self.pub_status)
+
     def finished(self) -> bool:
         duration = self.settings.values.duration
         return duration > 0 and self.plant.stamp_ns >= round(duration * 1e9)
@@ -184,7 +189,7 @@ def wait_for_peers(node: PlantNode, spinner: Spinner) -> bool:
     settings = node.settings.values
     deadline = time.monotonic() + settings.start_timeout
     present_at = None
-    publishers = (node.pub_state, node.pub_clock, node.pub_twist, node.pub_accel, node.pub_status)
+    publishers = node.sample_publishers
     while time.monotonic() < deadline:
         ready = node.count_subscribers("/driveline/joint_states") >= settings.wait_for_subscribers
         if not settings.open_loop:
@@ -281,8 +286,7 @@ def _body(node: PlantNode, spinner: Spinner) -> int:
                            f"{node.guard.failsafe_events} fail-safe events")
     # Deliver what is still queued: every reliable subscriber (the recorder above all)
     # acknowledges the last samples before this process takes its history with it.
-    for publisher in (node.pub_state, node.pub_clock, node.pub_twist, node.pub_accel, node.pub_status,
-                      node.pub_launch):
+    for publisher in (*node.sample_publishers, node.pub_launch):
         if not publisher.wait_for_all_acked(Duration(seconds=10.0)):
             node.get_logger().warning(f"{publisher.topic_name}: not every subscriber acknowledged the last samples")
     end = time.monotonic() + 0.2
