@@ -4,7 +4,7 @@ For every horizon it reports the build (time, regions, distinct first-move
 laws, mode sequences) and, at the same parameter points, the time of
 
 * the explicit lookup the controller uses (:class:`~clutch_ros.mpc.kernel.TreeLocator`,
-  compiled, first move included), and its numpy reference
+  compiled, first move included, with the feasible-set halfspaces of the problem), and its numpy reference
   (:class:`~clutch_ros.mpc.locate.ValueLocator`), both cold at points uniform over the box
   and warm-started along launches in time order,
 * the online solve with DAQP called directly (the regularised QP, every admissible sequence),
@@ -121,9 +121,9 @@ def bench_horizon(horizon: int, partition_file: str | None, points_count: int, c
             save_partition(save_dir / f"empc_n{horizon}.npz", partition)
     h = partition.header
     started = time.perf_counter()
-    tree = TreeLocator(partition, warm_start=False)
+    tree = TreeLocator(partition, warm_start=False, problem=problem)
     tree_seconds = time.perf_counter() - started
-    tree_warm = TreeLocator(partition, warm_start=True)
+    tree_warm = TreeLocator(partition, warm_start=True, problem=problem)
     cold = ValueLocator(partition, warm_start=False)
     warm = ValueLocator(partition, warm_start=True)
     box, traj = parameter_points(problem, points_count, seed)
@@ -131,7 +131,10 @@ def bench_horizon(horizon: int, partition_file: str | None, points_count: int, c
     every = np.vstack([box, traj])
     moves = [tree.first_move(theta)[0] for theta in every]
     misses = sum(u is None for u in moves)
-    disagreements = sum(tree.locate(theta).region != cold.locate(theta).region for theta in every)
+    pairs = [(tree.locate(theta), cold.locate(theta)) for theta in every]
+    other_region = sum(a.region != b.region for a, b in pairs)
+    disagreements = sum((a.region >= 0) != (b.region >= 0) or abs(a.cost - b.cost) > 1e-9 * (1.0 + abs(b.cost))
+                        for a, b in pairs if a.region >= 0 or b.region >= 0)
     worst = max((float(np.max(np.abs(u - daqp.solve(t).u))) for u, t in zip(moves, every) if u is not None),
                 default=float("nan"))
     lookup = timed(tree.first_move, box, repeat=3)
@@ -156,9 +159,13 @@ def bench_horizon(horizon: int, partition_file: str | None, points_count: int, c
         },
         "value_pieces": cold.npieces,
         "tree": {"nodes": tree.nodes, "leaves": tree.leaves, "build_seconds": round(tree_seconds, 2),
-                 "pieces_per_leaf_median": float(np.median(tree.leaf_pieces)),
-                 "pieces_per_leaf_max": int(tree.leaf_pieces.max())},
-        "tree_vs_full_search_region_disagreements": int(disagreements),
+                 "regions_per_leaf_median": float(np.median(tree.leaf_regions)),
+                 "regions_per_leaf_max": int(tree.leaf_regions.max()),
+                 "leaf_entries": int(tree.leaf_regions.sum()),
+                 "memory_MiB": round((tree._floats.nbytes + tree._ints.nbytes) / 2**20, 1),
+                 "feasible_set_halfspaces_per_sequence": tree.domain_rows.tolist()},
+        "tree_vs_full_search_cost_disagreements": int(disagreements),
+        "tree_vs_full_search_other_region_on_a_face": int(other_region),
         "points": {"box_uniform": int(len(box)), "launch_samples_in_order": int(len(traj))},
         "points_outside_every_region": int(misses),
         "max_abs_u_difference_explicit_vs_daqp_Nm": worst,
@@ -218,6 +225,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--save-dir", default="", help="keep partitions built in this run here")
     parser.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "empc.json"))
     args = parser.parse_args(argv)
+    os.environ["CLUTCH_ROS_CACHE_DIR"] = ""    # time the locator's build, never a cached copy
     files = {}
     for item in args.partition:
         n, _, path = item.partition("=")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -35,15 +36,17 @@ def _shm_in_use() -> set[str]:
 
 @pytest.fixture(scope="session", autouse=True)
 def ros_isolation() -> Iterator[None]:
-    """A private DDS domain, localhost-only discovery, logs in a temp dir, shm files cleaned."""
+    """A private DDS domain, localhost-only discovery, logs and built locators in temp dirs, shm files cleaned."""
     log_dir = tempfile.mkdtemp(prefix="clutch_ros_log_")
+    cache_dir = tempfile.mkdtemp(prefix="clutch_ros_cache_")
     domain = 20 + os.getpid() % 180
     saved = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_LOG_DIR",
-                                            "RMW_IMPLEMENTATION")}
+                                            "RMW_IMPLEMENTATION", "CLUTCH_ROS_CACHE_DIR")}
     os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_LOG_DIR=log_dir,
-                      RMW_IMPLEMENTATION="rmw_fastrtps_cpp")
+                      RMW_IMPLEMENTATION="rmw_fastrtps_cpp", CLUTCH_ROS_CACHE_DIR=cache_dir)
     before = {p.name for p in SHM.glob("fastrtps_*")} if SHM.exists() else set()
     yield
+    shutil.rmtree(cache_dir, ignore_errors=True)
     for key, value in saved.items():
         if value is None:
             os.environ.pop(key, None)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from clutch_ros.control.base import make_controller
-from clutch_ros.control.empc import ExplicitMpcController, packaged_partition_path
+from clutch_ros.control.empc import ExplicitMpcController, design_config, packaged_partition_path
 from clutch_ros.mpc.build import build_partition
 from clutch_ros.mpc.kernel import TreeLocator
 from clutch_ros.mpc.locate import ValueLocator
@@ -136,55 +136,93 @@ def test_packaged_partition_covers_the_box() -> None:
 
 def test_compiled_tree_lookup_agrees_with_the_full_value_search() -> None:
     """The compiled tree finds the same region, cost and first move as the numpy search over every
-    piece, at points over the whole box and along a slow path through it."""
+    piece, at points over the whole box and along a slow path through it, cold and warm-started
+    (the walk between neighbours), with and without the feasible-set halfspaces."""
     p = load_partition(packaged_partition_path())
-    tree, full = TreeLocator(p, warm_start=False), ValueLocator(p, warm_start=False)
-    assert tree.nodes > 1000 and np.median(tree.leaf_pieces) < 0.1 * full.npieces
+    problem = MpcProblem(DrivelineParams(), design_config(horizon=2))
+    full = ValueLocator(p, warm_start=False)
     lo, hi = p.center - p.halfwidth, p.center + p.halfwidth
     rng = np.random.default_rng(3)
     box = rng.uniform(lo, hi, (3000, lo.size))
     # A slow random walk, cold and then warm-started: consecutive points mostly share their regions.
     walk = np.clip(np.cumsum(rng.normal(0.0, 0.002, (3000, lo.size)), axis=0) * (hi - lo) + p.center, lo, hi)
-    found = 0
-    for points, warm in ((box, False), (walk, False), (walk, True)):
-        tree.warm_start = full.warm_start = warm
-        tree.reset()
-        full.reset()
-        for theta in points:
-            (u1, l1), (u2, l2) = tree.first_move(theta), full.first_move(theta)
-            assert l1.region == l2.region, theta
-            if l1.region >= 0:
-                found += 1
-                assert l1.cost == pytest.approx(l2.cost, rel=1e-12, abs=1e-9)
-                np.testing.assert_allclose(u1, u2, rtol=1e-12, atol=1e-9)
-            else:
-                assert u1 is None and u2 is None
-    assert found > 8000
+    for tree in (TreeLocator(p, warm_start=False), TreeLocator(p, warm_start=False, problem=problem)):
+        assert tree.nodes > 1000 and np.median(tree.leaf_regions) < 0.01 * p.nregions
+        found = other_region = 0
+        for points, warm in ((box, False), (walk, False), (walk, True)):
+            tree.warm_start = full.warm_start = warm
+            tree.reset()
+            full.reset()
+            for theta in points:
+                (u1, l1), (u2, l2) = tree.first_move(theta), full.first_move(theta)
+                assert (l1.region >= 0) == (l2.region >= 0), theta
+                if l1.region >= 0:
+                    found += 1
+                    assert l1.cost == pytest.approx(l2.cost, rel=1e-12, abs=1e-9)
+                    # On a face between two regions either may be returned; their laws agree there.
+                    other_region += l1.region != l2.region
+                    np.testing.assert_allclose(u1, u2, rtol=1e-9, atol=1e-7)
+                else:
+                    assert u1 is None and u2 is None
+        assert found > 8000 and other_region <= 10
 
 
-def test_the_tree_keeps_every_piece_that_can_be_largest() -> None:
-    """Pruning drops a piece from a box only where another piece of its sequence is provably larger."""
-    from clutch_ros.mpc.kernel import build_piece_tree
+def test_the_tree_lists_every_region_that_contains_a_point_of_its_leaf() -> None:
+    """The boxes drop a region only where it provably contains no point: every region that holds a
+    point (brute force over all regions) is in the point's leaf, and no point outside a sequence's
+    feasible-set halfspaces lies in one of its regions."""
+    from clutch_ros.mpc.kernel import _domain_rows, _neighbours, build_region_tree
 
-    rng = np.random.default_rng(5)
-    A, d = rng.normal(size=(400, 3)), rng.normal(size=400)
-    sequences = [np.arange(200), np.arange(200, 400)]
-    root, dims, values, left, right, leaf_ptr, items = build_piece_tree(
-        A, d, sequences, -np.ones(3), np.ones(3), leaf_pieces=8, max_depth=10)
-    assert dims.size > 10 and leaf_ptr.size - 1 == dims.size + 1
-    kept_sizes = []
-    for th in rng.uniform(-1, 1, (2000, 3)):
+    p = load_partition(packaged_partition_path())
+    values = ValueLocator(p, warm_start=False)
+    piece = np.full(p.nregions, -1, np.int64)
+    for g, group in enumerate(values._groups):
+        piece[group[0]] = g
+    h, c = p.halfwidth, p.center
+    root, dims, split, left, right, leaf_ptr, items = build_region_tree(
+        p.A, p.b, p.offsets, p.lower, p.upper, p.sequence.astype(np.int64), piece, values._P * h,
+        values._P @ c + values._b, leaf_regions=1, max_depth=12)
+    assert dims.size > 500 and leaf_ptr.size - 1 == dims.size + 1
+    domain = _domain_rows(MpcProblem(DrivelineParams(), design_config(horizon=2)), p, _neighbours(p))
+    assert all(D.shape[0] > 0 for D in domain)
+    rng = np.random.default_rng(8)
+    contained = 0
+    for th in rng.uniform(-1.0, 1.0, (400, p.center.size)):
+        inside = np.flatnonzero(np.maximum.reduceat(p.A @ th - p.b, p.offsets[:-1]) <= 1e-9)
         node = root
         while node >= 0:
-            node = left[node] if th[dims[node]] <= values[node] else right[node]
-        leaf = items[leaf_ptr[-node - 1]:leaf_ptr[-node]]
-        at = 0
-        value = A @ th + d
-        for members in sequences:
-            count = leaf[at]
-            kept = leaf[at + 1:at + 1 + count]
-            at += 1 + count
-            kept_sizes.append(count)
-            assert members[value[members].argmax()] in kept
-        assert at == leaf.size
-    assert np.median(kept_sizes) < 20
+            node = left[node] if th[dims[node]] <= split[node] else right[node]
+        leaf = set(items[leaf_ptr[-node - 1]:leaf_ptr[-node]].tolist())
+        assert set(inside.tolist()) <= leaf
+        contained += inside.size
+        for s, D in enumerate(domain):
+            if (D[:, :-1] @ th - D[:, -1]).max() > 1e-9:
+                assert not np.any(p.sequence[inside] == s)
+    assert contained > 400
+
+
+def test_a_built_locator_is_kept_on_disk_and_a_damaged_copy_is_built_again(tmp_path: Path,
+                                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    """A second process that locates in the same partition loads the arrays the first one built;
+    a truncated file is replaced by a fresh build with the same answers."""
+    from clutch_ros.mpc import kernel
+
+    monkeypatch.setenv("CLUTCH_ROS_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(kernel, "_CACHE", {})
+    p = load_partition(packaged_partition_path())
+    theta = p.center + 0.3 * p.halfwidth
+    expected = TreeLocator(p, warm_start=False, max_depth=10).locate(theta)
+    (cached,) = tmp_path.glob("locator-*.npz")
+    real_build, builds = kernel._build, []
+
+    def counting(*args):  # type: ignore[no-untyped-def]
+        builds.append(args)
+        return real_build(*args)
+
+    monkeypatch.setattr(kernel, "_build", counting)
+    for damage, rebuilt in ((None, 0), (1000, 1), (None, 1)):
+        if damage is not None:
+            cached.write_bytes(cached.read_bytes()[:damage])
+        monkeypatch.setattr(kernel, "_CACHE", {})          # as in a new process
+        assert TreeLocator(p, warm_start=False, max_depth=10).locate(theta) == expected
+        assert len(builds) == rebuilt

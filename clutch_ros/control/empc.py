@@ -209,7 +209,7 @@ class ExplicitMpcController(_LaunchMpc):
         self._center, self._halfwidth = self.partition.center, self.partition.halfwidth
         if self.partition.cost_quadratic is None:
             self.locator: TreeLocator | ValueLocator | PointLocator = (
-                TreeLocator(self.partition) if kernel.available() else ValueLocator(self.partition))
+                TreeLocator(self.partition, problem=self.problem) if kernel.available() else ValueLocator(self.partition))
             self._normalise = False
         else:
             self.locator = PointLocator(self.partition)

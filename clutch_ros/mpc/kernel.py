@@ -1,37 +1,51 @@
-"""Compiled point location for the infinity-norm partition: a tree over the parameter box that prunes value pieces.
+"""Compiled point location for the infinity-norm partition: a tree of boxes whose leaves list candidate regions.
 
-:class:`~clutch_ros.mpc.locate.ValueLocator` finds, for each admissible mode
-sequence, the affine value piece of largest value at the point, and then the
-region of that piece that contains it. It evaluates every piece of the
-admissible sequences at each call (3644 pieces at N = 2): tens of thousands of
-multiply-adds that cost about 11 us even compiled, since the pieces do not fit
-in the first-level cache. Most of those pieces cannot be the largest anywhere
-near the point.
+:class:`~clutch_ros.mpc.locate.ValueLocator` (the numpy reference) evaluates
+every value piece of the admissible sequences at each call (3644 pieces at
+N = 2) to find the region that holds the point. :class:`TreeLocator` gives the
+same answer from a few halfspace tests:
 
-:class:`TreeLocator` does the same search on far fewer pieces:
+* Offline (when it is made), a tree of boxes that halve the parameter box, one
+  coordinate at a time (:func:`build_region_tree`). A box keeps a region unless
+  one of three cheap tests proves that the region holds none of its points:
+  the region's bounding box misses the box, one of the region's rows is
+  violated at every corner, or the region's value piece is below another
+  piece of its sequence everywhere in the box (the sequence's LP value is the
+  largest of its pieces, so that region cannot be where the value is). A box
+  is split, along the coordinate that leaves the fewest regions in its fuller
+  half, while a sequence keeps more than ``leaf_regions`` regions in it.
+* For each region and each of its rows, the regions of its sequence across that
+  row (they carry the same hyperplane, reversed), for a walk between neighbours.
+* With the MPC problem at hand, per sequence, a few halfspaces that hold on its
+  whole feasible set, each proven by one LP over decision and parameter: a
+  point outside one of them lies in no region of that sequence.
+* Online, with the warm start, each sequence walks from the region it returned
+  on the previous call, across the rows the point violates, to the neighbour
+  that holds it (consecutive samples of a launch mostly stay in their region or
+  step to a neighbour). Sequences not found that way go down the tree to the
+  point's leaf, whose regions are tested in turn (bounding box, then rows),
+  skipping a sequence whose feasible-set halfspaces the point violates. The
+  cheapest region found wins, ties to the lower sequence index, and its law
+  gives the first move.
 
-* Offline (when it is made), each first mode gets a tree of boxes that halve
-  the parameter box, one coordinate at a time. In a box, a piece ranges over
-  ``a.mid + d -/+ |a|.rad``; a piece whose top is below the largest bottom of
-  its sequence's pieces is never the largest in that box and is dropped from
-  it. A box is split while it keeps more than ``leaf_pieces`` pieces, along the
-  coordinate with the largest spread of the pieces it keeps, down to
-  ``max_depth``. Each leaf lists, per sequence, the pieces it kept.
-* Online, one descent of the tree (scalar comparisons) to the leaf, then the
-  :class:`~clutch_ros.mpc.locate.ValueLocator` steps on the leaf's pieces only:
-  the largest piece of each sequence, the halfspace test of its regions (with
-  the same near-tie fallback), the cheapest sequence, its first-move law. With
-  the warm start, each sequence first tests the region it returned on the
-  previous call, as ValueLocator does, and searches only if that test fails.
-
-Dropping a piece only where it is provably not the maximum keeps the answer of
-the full search. The lookup is one machine-code function (numba, cached on disk
-after the first compilation) over two flat arrays, one of floats and one of
-integers, so that a call passes four arrays and allocates nothing on its usual
-path. Everything is in the physical parameter ``theta``.
+Every region that can hold the point is in its leaf, so the answer is that of
+the full search. The lookup is one machine-code function (numba, cached on
+disk after the first compilation) over two flat arrays, one of floats and one
+of integers, laid out for few cache misses: the tree in depth-first order (a
+left child follows its parent), and each region's bounding box, rows and
+neighbour lists in one block. Everything is in the physical parameter
+``theta``. Building the arrays takes seconds, so they are kept per process and
+in a cache directory (:func:`cache_dir`) under a hash of the partition.
 """
 
 from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -39,124 +53,208 @@ from numpy.typing import NDArray
 from .locate import Location, ValueLocator
 from .online import TIE_TOLERANCE
 from .partition import Partition
+from .problem import MpcProblem
 
 try:
     import numba
 except ImportError:  # pragma: no cover - numba is a pinned dependency
     numba = None
 
-__all__ = ["TreeLocator", "available", "build_piece_tree"]
+__all__ = ["TreeLocator", "available", "build_region_tree"]
 
 INSIDE_TOL = 1e-9
 """Halfspace slack under which a point counts as inside a region (as in :mod:`~clutch_ros.mpc.locate`)."""
-VALUE_TOL = 1e-10
-"""Relative round-off under which two value pieces count as equal (as in :mod:`~clutch_ros.mpc.locate`)."""
+TOUCH_TOL = 1e-7
+"""Slack (normalised parameter) under which a region still counts as meeting a box of the tree."""
 PRUNE_MARGIN = 1e-8
-"""Relative margin a piece's top must fall below the largest bottom before it is dropped from a box."""
+"""Relative margin a piece's top must fall below the largest bottom before its regions are dropped from a box."""
 
-# Integer header: sizes, then the offsets of each array in the integer and the float arrays.
-(_N, _NU, _ROOT0, _ROOT1, _R0, _R1, _R2, _I_RPIECE, _I_SPLIT_DIM, _I_LEFT, _I_RIGHT, _I_LEAF_PTR, _I_ITEMS,
- _I_GPTR, _I_GREGIONS, _I_RLO, _I_RHI, _F_SPLIT, _F_P, _F_PB, _F_ROWS_A, _F_ROWS_B, _F_LAW_K, _F_LAW_k,
- _F_LOWER, _F_UPPER, _F_ETA) = range(27)
-_HEADER = 27
+# Integer header: sizes and state, then the offsets of each part in the integer and the float arrays.
+(_N, _NU, _NSEQ, _WARM, _LAST, _I_RPIECE, _I_DOMAIN, _F_P, _F_PB, _F_LAW_K, _F_LAW_k, _F_U, _F_DOMAIN) = range(13)
+_HEADER = 13
+_SEQ_BITS = 4
+_SEQ_MASK = (1 << _SEQ_BITS) - 1
+"""An item of a leaf is ``block << _SEQ_BITS | sequence``: at most 16 mode sequences (horizon 15)."""
+_WALK = 6
+"""Steps of the warm start's walk from the previous region before the tree takes over."""
+_NEIGHBOURS = 8
+"""Regions listed across each row for the walk, those whose bounding boxes overlap the region's the most."""
 
 
 def available() -> bool:
     return numba is not None
 
 
-def build_piece_tree(A: NDArray[np.float64], d: NDArray[np.float64], sequences: list[NDArray[np.int64]],
-                     lo: NDArray[np.float64], hi: NDArray[np.float64], *, leaf_pieces: int = 32,
-                     max_depth: int = 14) -> tuple[int, NDArray[np.int64], NDArray[np.float64], NDArray[np.int64],
-                                                   NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
-    """The pruning tree of pieces ``A[k] th + d[k]`` (normalised ``th``) over the box ``[lo, hi]``.
+def build_region_tree(A: NDArray[np.float64], b: NDArray[np.float64], offsets: NDArray[np.int64],
+                      lower: NDArray[np.float64], upper: NDArray[np.float64], sequence: NDArray[np.int64],
+                      piece: NDArray[np.int64], piece_A: NDArray[np.float64], piece_d: NDArray[np.float64], *,
+                      leaf_regions: int = 1, max_depth: int = 18) -> tuple[int, NDArray[np.int64], NDArray[np.float64],
+                                                                    NDArray[np.int64], NDArray[np.int64],
+                                                                    NDArray[np.int64], NDArray[np.int64]]:
+    """The tree of boxes over ``[-1, 1]^n`` whose leaves list the regions that can contain their points.
 
-    ``sequences`` lists each sequence's piece indices. Returns the root (a node
-    index, or ``-l - 1`` for leaf ``l``), per node its ``dimension``, split
-    ``value`` (``th[dim] <= value`` goes left), ``left`` and ``right`` child
-    (the same encoding as the root), and the leaves: leaf ``l`` is
-    ``items[leaf_ptr[l]:leaf_ptr[l + 1]]``, which holds, for each sequence in
-    turn, the number of pieces it kept followed by those pieces.
+    Region ``r`` has the rows ``A[offsets[r]:offsets[r + 1]] th <= b[...]``, the bounding
+    box ``[lower[r], upper[r]]``, the mode sequence ``sequence[r]`` and the value piece
+    ``piece_A[piece[r]] th + piece_d[piece[r]]`` (all in the normalised parameter ``th``).
+    A box keeps a region unless the region's bounding box misses it, one of its rows
+    is violated over the whole box, or its piece's largest value in the box is below
+    the smallest value there of another piece of its sequence (the sequence's value
+    is the largest of its pieces, so that piece is never the value in the box).
+    A box is split at its middle, along the coordinate that leaves the fewest regions
+    in the fuller half, while some sequence keeps more than ``leaf_regions`` regions
+    and the depth is below ``max_depth``.
+
+    Returns the root (a node index, or ``-l - 1`` for leaf ``l``), per node its
+    ``dimension``, split ``value`` (``th[dim] <= value`` goes left), ``left`` and
+    ``right`` child (the same encoding as the root), and the leaves: leaf ``l`` is
+    ``items[leaf_ptr[l]:leaf_ptr[l + 1]]``, its regions ordered by sequence and, within
+    a sequence, by the volume of their bounding box inside the leaf, largest first.
     """
-    members = [np.asarray(k, np.int64) for k in sequences]
-    counts = np.array([k.size for k in members], np.int64)
-    kept = np.concatenate([np.r_[c, k] for c, k in zip(counts, members)]).astype(np.int64)
-    return _grow(np.ascontiguousarray(A, dtype=np.float64), np.ascontiguousarray(d, dtype=np.float64), kept,
-                 len(members), np.asarray(lo, np.float64).copy(), np.asarray(hi, np.float64).copy(),
-                 leaf_pieces, max_depth, PRUNE_MARGIN)
+    nseq = int(sequence.max()) + 1 if sequence.size else 1
+    return _grow(np.ascontiguousarray(A, np.float64), np.ascontiguousarray(b, np.float64),
+                 np.ascontiguousarray(offsets, np.int64), np.ascontiguousarray(lower, np.float64),
+                 np.ascontiguousarray(upper, np.float64), np.ascontiguousarray(sequence, np.int64),
+                 np.ascontiguousarray(piece, np.int64), np.ascontiguousarray(piece_A, np.float64),
+                 np.ascontiguousarray(piece_d, np.float64), nseq, leaf_regions, max_depth, TOUCH_TOL, PRUNE_MARGIN)
 
 
-def _grow(A, d, kept0, nseq, lo0, hi0, leaf_pieces, max_depth, margin):  # type: ignore[no-untyped-def]
-    """Depth-first growth of :func:`build_piece_tree`, on an explicit stack."""
+def _half(cand, lo, hi, j, side, least, row_at, pc, ps, A, offsets, lower, upper, sequence, piece, piece_A, nseq,
+          tol, margin, tops, floors):  # type: ignore[no-untyped-def]
+    """The regions of ``cand`` that can meet one half of the box ``[lo, hi]`` (see :func:`build_region_tree`).
+
+    The half is ``th[j] <= mid`` (``side`` 0) or ``th[j] >= mid`` (``side`` 1). ``least[row_at[t] + i]``
+    is the least value over the whole box of row ``i`` of region ``cand[t]`` (minus its bound),
+    ``pc[t] -/+ ps[t]`` the range there of its piece; halving coordinate ``j`` moves each by one term.
+    """
+    mid, rad = 0.5 * (lo[j] + hi[j]), 0.5 * (hi[j] - lo[j])
+    out = np.empty(cand.size, np.int64)
+    m = 0
+    floors[:] = -np.inf
+    for t in range(cand.size):
+        r = cand[t]
+        if (lower[r, j] > mid + tol) if side == 0 else (upper[r, j] < mid - tol):
+            continue
+        ok = True
+        base = offsets[r]
+        for i in range(offsets[r + 1] - base):
+            a = A[base + i, j]
+            if least[row_at[t] + i] + (max(-a, 0.0) if side == 0 else max(a, 0.0)) * rad > tol:
+                ok = False
+                break
+        if not ok:
+            continue
+        a = piece_A[piece[r], j]
+        c = pc[t] + (0.5 * a * rad if side == 1 else -0.5 * a * rad)
+        spread = ps[t] - 0.5 * abs(a) * rad
+        tops[m] = c + spread
+        q = sequence[r]
+        floors[q] = max(floors[q], c - spread)
+        out[m] = r
+        m += 1
+    kept = 0
+    for t in range(m):
+        floor = floors[sequence[out[t]]]
+        if tops[t] >= floor - margin * (1.0 + abs(floor)):
+            out[kept] = out[t]
+            kept += 1
+    return out[:kept]
+
+
+def _most_per_sequence(cand, sequence, counts):  # type: ignore[no-untyped-def]
+    counts[:] = 0
+    for t in range(cand.size):
+        counts[sequence[cand[t]]] += 1
+    return counts.max()
+
+
+def _grow(A, b, offsets, lower, upper, sequence, piece, piece_A, piece_d, nseq, leaf_regions, max_depth, tol,
+          margin):  # type: ignore[no-untyped-def]
+    """Depth-first growth of :func:`build_region_tree`, on an explicit stack."""
     n = A.shape[1]
+    nregions = offsets.size - 1
+    tops = np.empty(nregions)
+    floors = np.empty(nseq)
+    counts = np.empty(nseq, np.int64)
     dims, values, lefts, rights = [0], [0.0], [0], [0]  # typed by their first entry, dropped at the end
     leaf_ptr = [0]
     items = [0]
-    stack_lo, stack_hi, stack_kept = [lo0], [hi0], [kept0]
+    lo0, hi0 = -np.ones(n), np.ones(n)
+    cand0 = np.arange(nregions)
+    stack_lo, stack_hi, stack_cand = [lo0], [hi0], [cand0]
     stack_depth, stack_parent, stack_side = [0], [-1], [0]
     root = 0
-    scratch_c = np.empty(A.shape[0])
-    scratch_s = np.empty(A.shape[0])
     while len(stack_lo) > 0:
-        lo, hi, kept = stack_lo.pop(), stack_hi.pop(), stack_kept.pop()
+        lo, hi, cand = stack_lo.pop(), stack_hi.pop(), stack_cand.pop()
         depth, parent, side = stack_depth.pop(), stack_parent.pop(), stack_side.pop()
-        mid, rad = 0.5 * (lo + hi), 0.5 * (hi - lo)
-        out = np.empty(kept.size, np.int64)
-        weight = np.zeros(n)
-        q, pos, total = 0, 0, 0
-        for _ in range(nseq):
-            count = kept[q]
-            q += 1
-            floor = -np.inf
-            for t in range(count):
-                k = kept[q + t]
-                c, sp = d[k], 0.0
-                for j in range(n):
-                    c += A[k, j] * mid[j]
-                    sp += abs(A[k, j]) * rad[j]
-                scratch_c[k], scratch_s[k] = c, sp
-                floor = max(floor, c - sp)
-            threshold = floor - margin * (1.0 + abs(floor))
-            at = pos
-            pos += 1
-            m = 0
-            for t in range(count):
-                k = kept[q + t]
-                if count == 1 or scratch_c[k] + scratch_s[k] >= threshold:
-                    out[pos] = k
-                    pos += 1
-                    m += 1
-            out[at] = m
-            total += m
-            if m > 1:
-                for t in range(at + 1, pos):
-                    k = out[t]
+        split = -1
+        if depth < max_depth and _most_per_sequence(cand, sequence, counts) > leaf_regions:
+            # Least value over this box of every row of every region, and the range of every piece.
+            row_at = np.empty(cand.size, np.int64)
+            total = 0
+            for t in range(cand.size):
+                row_at[t] = total
+                total += offsets[cand[t] + 1] - offsets[cand[t]]
+            least = np.empty(total)
+            pc, ps = np.empty(cand.size), np.empty(cand.size)
+            for t in range(cand.size):
+                r = cand[t]
+                for i in range(offsets[r + 1] - offsets[r]):
+                    row = offsets[r] + i
+                    v = -b[row]
                     for j in range(n):
-                        weight[j] += abs(A[k, j]) * rad[j]
-            q += count
-        out = out[:pos]
-        if total <= leaf_pieces or depth >= max_depth or weight.max() <= 0.0:
+                        a = A[row, j]
+                        v += a * (lo[j] if a > 0.0 else hi[j])
+                    least[row_at[t] + i] = v
+                k = piece[r]
+                c, spread = piece_d[k], 0.0
+                for j in range(n):
+                    c += piece_A[k, j] * 0.5 * (lo[j] + hi[j])
+                    spread += abs(piece_A[k, j]) * 0.5 * (hi[j] - lo[j])
+                pc[t], ps[t] = c, spread
+            best = 6 * cand.size
+            for j in range(n):
+                left = _half(cand, lo, hi, j, 0, least, row_at, pc, ps, A, offsets, lower, upper, sequence, piece,
+                             piece_A, nseq, tol, margin, tops, floors)
+                right = _half(cand, lo, hi, j, 1, least, row_at, pc, ps, A, offsets, lower, upper, sequence, piece,
+                              piece_A, nseq, tol, margin, tops, floors)
+                score = 4 * max(left.size, right.size) + left.size + right.size
+                if score < best:
+                    best, split, cand_left, cand_right = score, j, left, right
+        if split < 0:
             ref = -len(leaf_ptr)
-            for t in range(out.size):
-                items.append(out[t])
+            # By sequence, then by the volume of the bounding box inside this box, largest first.
+            key = np.empty(cand.size)
+            for t in range(cand.size):
+                r = cand[t]
+                v = 1.0
+                for j in range(n):
+                    v *= max(min(upper[r, j], hi[j]) - max(lower[r, j], lo[j]), 0.0) / (hi[j] - lo[j])
+                key[t] = sequence[r] * 4.0 - v
+            order = np.argsort(key, kind="mergesort")
+            for t in range(cand.size):
+                items.append(cand[order[t]])
             leaf_ptr.append(len(items) - 1)
         else:
-            j = int(np.argmax(weight))
             ref = len(dims) - 1
-            dims.append(j)
-            values.append(mid[j])
+            mid = 0.5 * (lo[split] + hi[split])
+            dims.append(split)
+            values.append(mid)
             lefts.append(0)
             rights.append(0)
-            hi_left, lo_right = hi.copy(), lo.copy()
-            hi_left[j] = mid[j]
-            lo_right[j] = mid[j]
-            for branch in range(2):
-                stack_lo.append(lo_right if branch == 0 else lo)
-                stack_hi.append(hi if branch == 0 else hi_left)
-                stack_kept.append(out)
-                stack_depth.append(depth + 1)
-                stack_parent.append(ref)
-                stack_side.append(1 - branch)
+            hl, lr = hi.copy(), lo.copy()
+            hl[split], lr[split] = mid, mid
+            stack_lo.append(lr)
+            stack_hi.append(hi)
+            stack_cand.append(cand_right)
+            stack_depth.append(depth + 1)
+            stack_parent.append(ref)
+            stack_side.append(1)
+            stack_lo.append(lo)
+            stack_hi.append(hl)
+            stack_cand.append(cand_left)
+            stack_depth.append(depth + 1)
+            stack_parent.append(ref)
+            stack_side.append(0)
         if parent < 0:
             root = ref
         elif side == 0:
@@ -167,72 +265,75 @@ def _grow(A, d, kept0, nseq, lo0, hi0, leaf_pieces, max_depth, margin):  # type:
             np.array(rights[1:], np.int64), np.array(leaf_ptr, np.int64), np.array(items[1:], np.int64))
 
 
-def _lookup(theta: NDArray[np.float64], F: NDArray[np.float64], I: NDArray[np.int64],  # noqa: E741
-            last: NDArray[np.int64], warm: bool, u: NDArray[np.float64]) -> tuple[int, float]:
-    """Region (-1 if none) and cost at the physical parameter ``theta``; the first move goes to ``u``.
+def _preorder(root, dims, split, left, right, leaf_ptr):  # type: ignore[no-untyped-def]
+    """The tree as records ``[value, dim, right]`` in depth-first order, each left child right after its parent.
 
-    With ``warm``, ``last[i]`` is the region sequence ``i`` returned on the previous call: if it
-    still contains ``theta`` it is the answer for that sequence (a sequence's regions do not
-    overlap), and the search is skipped. ``last`` is updated either way.
+    A leaf's record is ``[first, -1, end]``: its items are ``first:end``.
     """
-    n, nu = I[_N], I[_NU]
-    split_dim, left, right, split = I[_I_SPLIT_DIM], I[_I_LEFT], I[_I_RIGHT], I[_F_SPLIT]
-    block = 0 if theta[1] >= F[I[_F_ETA]] else 1
-    node = I[_ROOT0 + block]
-    while node >= 0:
-        node = I[left + node] if theta[I[split_dim + node]] <= F[split + node] else I[right + node]
-    pos = I[_I_ITEMS] + I[I[_I_LEAF_PTR] - node - 1]
-    P, Pb = I[_F_P], I[_F_PB]
-    groups = (I[_I_GPTR], I[_I_GREGIONS], I[_I_RLO], I[_I_RHI], I[_F_ROWS_A], I[_F_ROWS_B], I[_F_LOWER], I[_F_UPPER])
+    count = dims.size + leaf_ptr.size - 1
+    out = np.empty((count, 3))
+    stack = [root]
+    at = 0
+    pending = [-1]
+    while len(stack) > 0:
+        ref = stack.pop()
+        parent = pending.pop()
+        if parent >= 0:
+            out[parent, 2] = at
+        if ref >= 0:
+            out[at, 0], out[at, 1] = split[ref], dims[ref]
+            stack.append(right[ref])
+            pending.append(at)
+            stack.append(left[ref])
+            pending.append(-1)
+        else:
+            leaf = -ref - 1
+            out[at, 0], out[at, 1], out[at, 2] = leaf_ptr[leaf], -1.0, leaf_ptr[leaf + 1]
+        at += 1
+    return out
+
+
+def _lookup(theta: NDArray[np.float64], F: NDArray[np.float64], I: NDArray[np.int64]) -> tuple[int, float]:  # noqa: E741
+    """Region (-1 if none) and cost at the physical parameter ``theta``; the first move goes to ``F[_U:]``.
+
+    ``I[_LAST + s]`` receives the block of the region of sequence ``s`` that contains ``theta``
+    (-1 if none). With the warm start (``I[_WARM]``), the region it held from the previous call is
+    tested first, and the leaf's regions of that sequence are skipped if it still contains
+    ``theta`` (a sequence's regions do not overlap).
+    """
+    n, nu, nseq, last = I[_N], I[_NU], I[_NSEQ], I[_LAST]
+    found = 0
+    for s in range(nseq):
+        block = I[last + s]
+        block = _walk(theta, F, I, block, n) if I[_WARM] and block >= 0 else -1
+        I[last + s] = block
+        found += block >= 0
+    if found < nseq:
+        e = 0
+        while F[3 * e + 1] >= 0.0:
+            e = e + 1 if theta[int(F[3 * e + 1])] <= F[3 * e] else int(F[3 * e + 2])
+        checked = absent = 0
+        for q in range(int(F[3 * e]), int(F[3 * e + 2])):
+            item = I[q]
+            s = item & _SEQ_MASK
+            if I[last + s] >= 0:
+                continue
+            bit = 1 << s
+            if not checked & bit:
+                checked |= bit
+                if _outside_domain(theta, F, I, s, n):
+                    absent |= bit
+            if not absent & bit and _inside(theta, F, item >> _SEQ_BITS, n):
+                I[last + s] = item >> _SEQ_BITS
+    P, Pb, rpiece = I[_F_P], I[_F_PB], I[_I_RPIECE]
     best_region, best_cost = -1, np.inf
-    for ri in range(I[_R0 + block], I[_R0 + block + 1]):
-        r = last[ri] if warm else -1
-        if r >= 0 and _inside(theta, F, I, r, n, groups):
-            top = _piece_value(theta, F, P, Pb, I[I[_I_RPIECE] + r], n)
-            pos += 1 + I[pos]
-            if top < best_cost - TIE_TOLERANCE * (1.0 + abs(top)):
-                best_region, best_cost = r, top
-            continue
-        count = I[pos]
-        first = pos + 1
-        pos += 1 + count
-        g, top = -1, -np.inf
-        for q in range(first, first + count):
-            k = I[q]
-            v = _piece_value(theta, F, P, Pb, k, n)
-            if v > top:
-                g, top = k, v
-        if g < 0:
-            last[ri] = -1
-            continue
-        r = _in_group(theta, F, I, g, n, groups)
-        if r < 0:
-            # Pieces within round-off of the largest (near-copies from neighbouring regions), largest first.
-            floor = top - VALUE_TOL * (1.0 + abs(top))
-            m = 0
-            for q in range(first, first + count):
-                k = I[q]
-                if k != g and _piece_value(theta, F, P, Pb, k, n) >= floor:
-                    m += 1
-            if m:
-                near = np.empty(m)
-                ks = np.empty(m, np.int64)
-                m = 0
-                for q in range(first, first + count):
-                    k = I[q]
-                    v = _piece_value(theta, F, P, Pb, k, n)
-                    if k != g and v >= floor:
-                        near[m], ks[m] = -v, k
-                        m += 1
-                order = np.argsort(near)
-                for q in range(m):
-                    r = _in_group(theta, F, I, ks[order[q]], n, groups)
-                    if r >= 0:
-                        top = -near[order[q]]
-                        break
-        last[ri] = r
-        if r >= 0 and top < best_cost - TIE_TOLERANCE * (1.0 + abs(top)):
-            best_region, best_cost = r, top
+    for s in range(nseq):
+        block = I[last + s]
+        if block >= 0:
+            r = int(F[block])
+            cost = _piece_value(theta, F, P, Pb, I[rpiece + r], n)
+            if cost < best_cost - TIE_TOLERANCE * (1.0 + abs(cost)):
+                best_region, best_cost = r, cost
     if best_region >= 0:
         oK = I[_F_LAW_K] + best_region * nu * n
         ok = I[_F_LAW_k] + best_region * nu
@@ -240,7 +341,7 @@ def _lookup(theta: NDArray[np.float64], F: NDArray[np.float64], I: NDArray[np.in
             acc = F[ok + i]
             for j in range(n):
                 acc += F[oK + i * n + j] * theta[j]
-            u[i] = acc
+            F[I[_F_U] + i] = acc
     return best_region, best_cost
 
 
@@ -253,158 +354,401 @@ def _piece_value(theta, F, P, Pb, k, n):  # type: ignore[no-untyped-def]
     return v
 
 
-def _inside(theta, F, I, r, n, groups):  # type: ignore[no-untyped-def]  # noqa: E741
-    """Whether region ``r`` contains ``theta``: its bounding box, then its halfspaces."""
-    _, _, rlo, rhi, rows_A, rows_b, lower, upper = groups
-    box = r * n
+def _inside(theta, F, block, n):  # type: ignore[no-untyped-def]
+    """Whether the region stored at ``block`` contains ``theta``: its bounding box, then its halfspaces.
+
+    A block is ``[region, rows, lower (n), upper (n), rows x (a (n), b, first, end)]``, where
+    ``first:end`` are the entries of the integer array that list the regions across that row.
+    """
+    if not _in_bounding_box(theta, F, block, n):
+        return False
+    row = block + 2 + 2 * n
+    for _ in range(int(F[block + 1])):
+        excess = -F[row + n]
+        for j in range(n):
+            excess += F[row + j] * theta[j]
+        if excess > INSIDE_TOL:
+            return False
+        row += n + 3
+    return True
+
+
+def _outside_domain(theta, F, I, s, n):  # type: ignore[no-untyped-def]  # noqa: E741
+    """Whether ``theta`` violates one of the halfspaces proven to hold on the feasible set of sequence ``s``."""
+    row = I[_F_DOMAIN] + I[I[_I_DOMAIN] + s] * (n + 1)
+    for _ in range(I[I[_I_DOMAIN] + s], I[I[_I_DOMAIN] + s + 1]):
+        excess = -F[row + n]
+        for j in range(n):
+            excess += F[row + j] * theta[j]
+        if excess > INSIDE_TOL:
+            return True
+        row += n + 1
+    return False
+
+
+def _in_bounding_box(theta, F, block, n):  # type: ignore[no-untyped-def]
+    lower = block + 2
+    upper = lower + n
     for j in range(n):
         x = theta[j]
-        if x < F[lower + box + j] or x > F[upper + box + j]:
-            return False
-    for row in range(I[rlo + r], I[rhi + r]):
-        excess = -F[rows_b + row]
-        base = rows_A + row * n
-        for j in range(n):
-            excess += F[base + j] * theta[j]
-        if excess > INSIDE_TOL:
+        if x < F[lower + j] or x > F[upper + j]:
             return False
     return True
 
 
-def _in_group(theta, F, I, g, n, groups):  # type: ignore[no-untyped-def]  # noqa: E741
-    """The first region of piece ``g`` that contains ``theta``, or -1."""
-    gptr, gregions = groups[0], groups[1]
-    for q in range(I[gptr + g], I[gptr + g + 1]):
-        r = I[gregions + q]
-        if _inside(theta, F, I, r, n, groups):
-            return r
+def _worst_row(theta, F, block, n):  # type: ignore[no-untyped-def]
+    """The largest excess of ``theta`` over the halfspaces of the region at ``block``."""
+    worst = -np.inf
+    row = block + 2 + 2 * n
+    for _ in range(int(F[block + 1])):
+        excess = -F[row + n]
+        for j in range(n):
+            excess += F[row + j] * theta[j]
+        worst = max(worst, excess)
+        row += n + 3
+    return worst
+
+
+def _walk(theta, F, I, block, n):  # type: ignore[no-untyped-def]  # noqa: E741
+    """The region that contains ``theta``, found by walking from the region at ``block``; -1 if not found.
+
+    From the current region, across each halfspace that ``theta`` violates, to the neighbour there
+    that contains ``theta``; failing that, on to the neighbour (among those whose bounding box
+    contains ``theta``) that it violates least, for at most ``_WALK`` steps.
+    """
+    for _ in range(_WALK):
+        step, least = -1, np.inf
+        row = block + 2 + 2 * n
+        violated = False
+        for _ in range(int(F[block + 1])):
+            excess = -F[row + n]
+            for j in range(n):
+                excess += F[row + j] * theta[j]
+            if excess > INSIDE_TOL:
+                violated = True
+                for q in range(int(F[row + n + 1]), int(F[row + n + 2])):
+                    other = I[q]
+                    if other != step and _in_bounding_box(theta, F, other, n):
+                        worst = _worst_row(theta, F, other, n)
+                        if worst <= INSIDE_TOL:
+                            return other
+                        if worst < least:
+                            step, least = other, worst
+            row += n + 3
+        if not violated:
+            return block
+        if step < 0:
+            return -1
+        block = step
     return -1
 
 
 if numba is not None:
+    _half = numba.njit(cache=True)(_half)
+    _most_per_sequence = numba.njit(cache=True)(_most_per_sequence)
     _grow = numba.njit(cache=True)(_grow)
-    _piece_value = numba.njit(cache=True, nogil=True, inline="always")(_piece_value)
-    _inside = numba.njit(cache=True, nogil=True)(_inside)
-    _in_group = numba.njit(cache=True, nogil=True)(_in_group)
-    lookup = numba.njit(cache=True, nogil=True)(_lookup)
+    _piece_value = numba.njit(cache=True, inline="always")(_piece_value)
+    _inside = numba.njit(cache=True)(_inside)
+    _worst_row = numba.njit(cache=True)(_worst_row)
+    _outside_domain = numba.njit(cache=True)(_outside_domain)
+    _in_bounding_box = numba.njit(cache=True, inline="always")(_in_bounding_box)
+    _walk = numba.njit(cache=True)(_walk)
+    _preorder = numba.njit(cache=True)(_preorder)
+    lookup = numba.njit(cache=True)(_lookup)
 else:  # pragma: no cover
     lookup = _lookup
 
 
 class TreeLocator:
-    """The value-function point location of :class:`~clutch_ros.mpc.locate.ValueLocator` on a pruning tree, compiled.
+    """The point location of :class:`~clutch_ros.mpc.locate.ValueLocator` on a tree of boxes, compiled.
 
     Same interface: ``theta`` is the physical parameter and must lie in the box
-    (:meth:`in_box`). See the module doc for the method.
+    (:meth:`in_box`). See the module doc for the method; ``leaf_regions`` and
+    ``max_depth`` are those of :func:`build_region_tree`.
     """
 
-    def __init__(self, partition: Partition, *, warm_start: bool = True, leaf_pieces: int = 32,
-                 max_depth: int = 14) -> None:
+    def __init__(self, partition: Partition, *, warm_start: bool = True, problem: MpcProblem | None = None,
+                 leaf_regions: int = 1, max_depth: int = 16) -> None:
         if numba is None:  # pragma: no cover
             raise RuntimeError("the compiled locator needs numba")
-        values = ValueLocator(partition, warm_start=False)
-        self.warm_start = warm_start
         self.partition = p = partition
-        c, h = p.center, p.halfwidth
-        self._lo, self._hi = values._lo, values._hi
-        n = c.size
-        nu = values._law_K.shape[1]
-        # Pieces in the normalised parameter for the tree: a.theta + b = (a * h).th + (a.c + b).
-        P, Pb = values._P, values._b
-        A_n, d_n = P * h, P @ c + Pb
-        eta_n = float(np.clip((values._eta - c[1]) / h[1], -1.0, 1.0))
-        roots, ranges, block_ranges = [], [], [0]
-        dims_parts, value_parts, left_parts, right_parts, ptr_parts, item_parts = [], [], [], [], [], []
-        nodes = leaves = items = 0
-        for block, (_, _, spans) in enumerate(values._blocks):
-            lo, hi = -np.ones(n), np.ones(n)
-            if block == 0:
-                lo[1] = eta_n
-            else:
-                hi[1] = eta_n
-            sequences = [np.arange(offset, offset + (b - a)) for _, a, b, offset in spans]
-            ranges.extend(sequences)
-            block_ranges.append(len(ranges))
-            root, dims, split, left, right, leaf_ptr, leaf_items = build_piece_tree(
-                A_n, d_n, sequences, lo, hi, leaf_pieces=leaf_pieces, max_depth=max_depth)
-
-            def moved(ref: NDArray[np.int64] | int) -> NDArray[np.int64]:
-                ref = np.asarray(ref, np.int64)
-                return np.where(ref >= 0, ref + nodes, ref - leaves)
-
-            roots.append(int(moved(root)))
-            dims_parts.append(dims)
-            value_parts.append(split)
-            left_parts.append(moved(left))
-            right_parts.append(moved(right))
-            ptr_parts.append(leaf_ptr[:-1] + items)
-            item_parts.append(leaf_items)
-            nodes, leaves, items = nodes + dims.size, leaves + leaf_ptr.size - 1, items + leaf_items.size
-        self.nodes, self.leaves = nodes, leaves
-        leaf_ptr = np.concatenate([*ptr_parts, [items]]).astype(np.int64)
-        all_items = np.concatenate(item_parts).astype(np.int64)
-        # Pieces per leaf: every entry but the per-sequence counts.
-        counts_per_leaf = np.diff(leaf_ptr)
-        self.leaf_pieces = counts_per_leaf - np.repeat(np.diff(block_ranges), [part.size for part in ptr_parts])
-        node_dims = np.concatenate(dims_parts).astype(np.int64)
-        node_values = np.concatenate(value_parts)
-        node_left, node_right = np.concatenate(left_parts), np.concatenate(right_parts)
-        gptr, gregions, rpiece = [0], [], np.full(p.nregions, -1, np.int64)
-        rlo, rhi = np.zeros(p.nregions, np.int64), np.zeros(p.nregions, np.int64)
-        rows_A, rows_b, at = [], [], 0
-        volume = np.prod(p.upper - p.lower, axis=1)
-        for regions, A, b, starts, _ in values._groups:
-            ends = list(starts[1:].tolist()) + [A.shape[0]]
-            for r, a, e in zip(regions, starts.tolist(), ends):
-                rlo[r], rhi[r] = at + a, at + e
-                rpiece[r] = len(gptr) - 1
-            # Larger regions first: a point inside the piece's regions is found after fewer tests.
-            gregions.extend(sorted((int(r) for r in regions), key=lambda r: -volume[r]))
-            gptr.append(len(gregions))
-            rows_A.append(A)
-            rows_b.append(b)
-            at += A.shape[0]
-        # Bounding boxes in the physical parameter, widened by the halfspace tolerance.
-        lower, upper = c + h * p.lower, c + h * p.upper
-        slack = 1e-7 * (1.0 + np.abs(lower) + np.abs(upper))
-        lower, upper = lower - slack, upper + slack
-        # Split values in the physical parameter: th[j] <= v  <=>  theta[j] <= c[j] + h[j] v.
-        int_parts = [rpiece, node_dims, node_left, node_right, leaf_ptr, all_items,
-                     np.asarray(gptr, np.int64), np.asarray(gregions, np.int64), rlo, rhi]
-        float_parts = [c[node_dims] + h[node_dims] * node_values, P.ravel(), Pb, np.vstack(rows_A).ravel(),
-                       np.concatenate(rows_b), values._law_K.ravel(), values._law_k.ravel(),
-                       lower.ravel(), upper.ravel(), np.array([values._eta])]
-        header = np.zeros(_HEADER, np.int64)
-        header[[_N, _NU, _ROOT0, _ROOT1, _R0, _R1, _R2]] = [n, nu, *roots, *block_ranges]
-        offset = _HEADER
-        for slot, part in zip(range(_I_RPIECE, _I_RHI + 1), int_parts):
-            header[slot] = offset
-            offset += part.size
-        offset = 0
-        for slot, part in zip(range(_F_SPLIT, _F_ETA + 1), float_parts):
-            header[slot] = offset
-            offset += part.size
-        self._ints = np.ascontiguousarray(np.concatenate([header, *int_parts]), dtype=np.int64)
-        self._floats = np.ascontiguousarray(np.concatenate(float_parts), dtype=np.float64)
-        self._u = np.zeros(nu)
-        self._last = np.full(len(ranges), -1, np.int64)
-        self.npieces = values.npieces
-        lookup(np.ascontiguousarray(c, dtype=np.float64), self._floats, self._ints, self._last, False, self._u)
+        self._lo, self._hi = p.center - p.halfwidth, p.center + p.halfwidth
+        floats, ints, stats = _state(p, problem, leaf_regions, max_depth)
+        self._floats, self._ints = floats.copy(), ints.copy()
+        self.nodes, self.leaves = int(stats["nodes"]), int(stats["leaves"])
+        self.leaf_regions, self.domain_rows = stats["leaf_regions"], stats["domain_rows"]
+        self.npieces = int(stats["pieces"])
+        self._u = self._floats[self._ints[_F_U]:self._ints[_F_U] + self._ints[_NU]]
+        self._ints[_WARM] = warm_start
+        lookup(np.ascontiguousarray(p.center, dtype=np.float64), self._floats, self._ints)
         # (that first call compiled the lookup, or loaded it from numba's cache)
+        self.reset()
+
+    @property
+    def warm_start(self) -> bool:
+        return bool(self._ints[_WARM])
+
+    @warm_start.setter
+    def warm_start(self, on: bool) -> None:
+        self._ints[_WARM] = bool(on)
 
     def reset(self) -> None:
         """Forget the regions of the previous call (the warm start)."""
-        self._last[:] = -1
+        last = self._ints[_LAST]
+        self._ints[last:last + self._ints[_NSEQ]] = -1
 
     def in_box(self, theta: NDArray[np.float64]) -> bool:
         return bool((theta >= self._lo).all() and (theta <= self._hi).all())
 
     def locate(self, theta: NDArray[np.float64]) -> Location:
         """Region of least cost containing ``theta`` (region -1 if none), and its cost."""
-        region, cost = lookup(theta, self._floats, self._ints, self._last, self.warm_start, self._u)
-        return Location(region, cost)
+        return _location(Location, lookup(theta, self._floats, self._ints))
 
     def first_move(self, theta: NDArray[np.float64]) -> tuple[NDArray[np.float64] | None, Location]:
         """First move ``u_0`` (Nm) at ``theta``, and where it was found."""
-        region, cost = lookup(theta, self._floats, self._ints, self._last, self.warm_start, self._u)
-        return (self._u.copy() if region >= 0 else None), Location(region, cost)
+        found = lookup(theta, self._floats, self._ints)
+        return (self._u.copy() if found[0] >= 0 else None), _location(Location, found)
+
+
+_CACHE: dict[tuple[object, ...], tuple[NDArray[np.float64], NDArray[np.int64], dict[str, Any]]] = {}
+LAYOUT = 1
+"""Version of the arrays' layout, part of the name of their files in the cache directory."""
+
+
+def cache_dir() -> Path | None:
+    """Where built locators are kept between processes: ``$CLUTCH_ROS_CACHE_DIR``, else ``~/.cache/clutch_ros``.
+
+    ``CLUTCH_ROS_CACHE_DIR=""`` turns the disk cache off.
+    """
+    path = os.environ.get("CLUTCH_ROS_CACHE_DIR")
+    if path is None:
+        return Path.home() / ".cache" / "clutch_ros"
+    return Path(path) if path else None
+
+
+def _state(p: Partition, problem: MpcProblem | None, leaf_regions: int,
+           max_depth: int) -> tuple[NDArray[np.float64], NDArray[np.int64], dict[str, Any]]:
+    """:func:`_build`, kept for the process and in :func:`cache_dir`, keyed by the partition's contents.
+
+    A cached file that cannot be read, or whose arrays do not fit, is built again.
+    """
+    h = hashlib.sha256()
+    for part in (p.A, p.b, p.offsets, p.sequence, p.law, p.cost_linear, p.cost_constant, p.lower, p.upper):
+        h.update(np.ascontiguousarray(part).tobytes())
+    if problem is not None:
+        h.update(problem.identity("")["digest"].encode())  # type: ignore[union-attr]
+    key = (h.hexdigest()[:24], problem is not None, leaf_regions, max_depth, LAYOUT)
+    if key in _CACHE:
+        return _CACHE[key]
+    folder = cache_dir()
+    path = folder / ("locator-{}-{}-{}-{}-v{}.npz".format(*key)) if folder is not None else None
+    state = None
+    if path is not None and path.is_file():
+        try:
+            with np.load(path) as z:
+                floats, ints = z["floats"], z["ints"]
+                stats = {"nodes": int(z["nodes"]), "leaves": int(z["leaves"]), "leaf_regions": z["leaf_regions"],
+                         "domain_rows": z["domain_rows"], "pieces": int(z["pieces"])}
+            if ints.dtype == np.int64 and floats.dtype == np.float64 and ints.size > _HEADER \
+                    and ints[_NSEQ] == p.modes.shape[0] and ints[_LAST] + ints[_NSEQ] <= ints.size \
+                    and ints[_F_DOMAIN] <= floats.size:
+                state = (floats, ints, stats)
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile):
+            state = None
+    if state is None:
+        state = _build(p, problem, leaf_regions, max_depth)
+        if path is not None:
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                with tempfile.NamedTemporaryFile(dir=path.parent, suffix=".npz", delete=False) as tmp:
+                    np.savez(tmp, floats=state[0], ints=state[1], **state[2])
+                os.replace(tmp.name, path)
+            except OSError:
+                pass
+    _CACHE[key] = state
+    return state
+
+
+def _build(p: Partition, problem: MpcProblem | None, leaf_regions: int,
+           max_depth: int) -> tuple[NDArray[np.float64], NDArray[np.int64], dict[str, Any]]:
+    """The float and integer arrays of :class:`TreeLocator` for ``p``, and figures of the tree."""
+    values = ValueLocator(p, warm_start=False)
+    c, h = p.center, p.halfwidth
+    n, nu, nseq = c.size, values._law_K.shape[1], p.modes.shape[0]
+    if nseq > 1 << _SEQ_BITS:
+        raise ValueError(f"the compiled locator takes at most {1 << _SEQ_BITS} mode sequences, not {nseq}")
+    # Each region's halfspaces in the physical parameter (the box rows dropped), from its piece's group.
+    rpiece = np.full(p.nregions, -1, np.int64)
+    rows: list[NDArray[np.float64]] = [np.zeros((0, n + 1))] * p.nregions
+    for g, (regions, A, b, starts, _) in enumerate(values._groups):
+        ends = list(starts[1:].tolist()) + [A.shape[0]]
+        for r, a, e in zip(regions, starts.tolist(), ends):
+            rpiece[r] = g
+            rows[r] = np.hstack([A[a:e], b[a:e, None]])
+    across = _neighbours(p)
+    # Halfspaces of each sequence's feasible set, in the physical parameter: a point outside one
+    # lies in none of the sequence's regions, and the leaf's regions of that sequence are skipped.
+    domain = _domain_rows(problem, p, across) if problem is not None else [np.zeros((0, n + 1))] * nseq
+    domain = [np.hstack([D[:, :n] / h, D[:, n:] + (D[:, :n] / h) @ c[:, None]]) for D in domain]
+    domain_ptr = np.concatenate([[0], np.cumsum([D.shape[0] for D in domain])]).astype(np.int64)
+    # Bounding boxes in the physical parameter, widened by the halfspace tolerance.
+    lower, upper = c + h * p.lower, c + h * p.upper
+    slack = 1e-7 * (1.0 + np.abs(lower) + np.abs(upper))
+    lower, upper = lower - slack, upper + slack
+    # Pieces in the normalised parameter for the tree: a.theta + b = (a * h).th + (a.c + b).
+    P, Pb = values._P, values._b
+    root, dims, split, left, right, leaf_ptr, items = build_region_tree(
+        p.A, p.b, p.offsets, p.lower, p.upper, p.sequence.astype(np.int64), rpiece, P * h, P @ c + Pb,
+        leaf_regions=leaf_regions, max_depth=max_depth)
+    # Split values in the physical parameter: th[j] <= v  <=>  theta[j] <= c[j] + h[j] v.
+    records = _preorder(root, dims, c[dims] + h[dims] * split, left, right, leaf_ptr + _HEADER)
+    sizes = np.array([2 + 2 * n + rows[r].shape[0] * (n + 3) for r in range(p.nregions)], np.int64)
+    block_at = records.size + np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    # The regions across each row, listed after the header, the leaves, the pieces and the warm start.
+    lists_at = _HEADER + items.size + p.nregions + nseq
+    flat = [nb for region in across for nb in region]
+    ends = lists_at + np.cumsum([nb.size for nb in flat])
+    lists = block_at[np.concatenate(flat)] if flat else np.zeros(0, np.int64)
+    blocks, k = [], 0
+    for r in range(p.nregions):
+        m = rows[r].shape[0]
+        first = ends[k - 1] if k else lists_at
+        span = np.column_stack([np.r_[first, ends[k:k + m - 1]], ends[k:k + m]]) if m else np.zeros((0, 2))
+        blocks.append(np.concatenate([[r, m], lower[r], upper[r], np.hstack([rows[r], span]).ravel()]))
+        k += m
+    float_parts = [records.ravel(), *blocks, P.ravel(), Pb, values._law_K.ravel(), values._law_k.ravel(), np.zeros(nu),
+                   np.vstack(domain).ravel()]
+    at = np.concatenate([[0], np.cumsum([part.size for part in float_parts])])
+    header = np.zeros(_HEADER, np.int64)
+    header[[_N, _NU, _NSEQ]] = [n, nu, nseq]
+    header[_I_RPIECE] = _HEADER + items.size
+    header[_LAST] = header[_I_RPIECE] + p.nregions
+    header[_I_DOMAIN] = lists_at + lists.size
+    header[[_F_P, _F_PB, _F_LAW_K, _F_LAW_k, _F_U, _F_DOMAIN]] = at[-7:-1]
+    tagged = block_at[items] << _SEQ_BITS | p.sequence.astype(np.int64)[items]
+    ints = np.ascontiguousarray(np.concatenate([header, tagged, rpiece, np.full(nseq, -1), lists, domain_ptr]),
+                                dtype=np.int64)
+    floats = np.ascontiguousarray(np.concatenate(float_parts), dtype=np.float64)
+    stats = {"nodes": dims.size, "leaves": leaf_ptr.size - 1, "leaf_regions": np.diff(leaf_ptr),
+             "domain_rows": np.diff(domain_ptr), "pieces": values.npieces}
+    return floats, ints, stats
+
+
+def _neighbours(p: Partition, decimals: int = 6) -> list[list[NDArray[np.int64]]]:
+    """For each region and each of its rows but the box's, the regions of its sequence across that row.
+
+    Two regions lie across one row from each other when one has the row's hyperplane with the
+    opposite orientation (rows are of unit norm in the normalised parameter; compared after
+    rounding to ``decimals``).
+    """
+    from .locate import _box_rows
+
+    owner, seq, keys = [], [], []
+    for r in range(p.nregions):
+        A, b = p.region_rows(r)
+        keep = ~_box_rows(A, b)
+        owner.append(np.full(int(keep.sum()), r))
+        keys.append(np.hstack([A[keep], b[keep, None]]))
+    owner_all = np.concatenate(owner)
+    rows = np.vstack(keys)
+    seq = p.sequence[owner_all].astype(float)[:, None]
+    scale = 10.0 ** decimals
+    own = np.hstack([seq, np.round(rows * scale)])
+    flip = np.hstack([seq, np.round(-rows * scale)])
+    _, ids = np.unique(np.vstack([own, flip]), axis=0, return_inverse=True)
+    ids = ids.ravel()
+    own_id, flip_id = ids[:len(rows)], ids[len(rows):]
+    order = np.argsort(own_id, kind="stable")
+    sorted_ids = own_id[order]
+    lo, hi = np.searchsorted(sorted_ids, flip_id, "left"), np.searchsorted(sorted_ids, flip_id, "right")
+    flat, counts = _touching(owner_all, owner_all[order], lo, hi, p.lower, p.upper, 1e-7, _NEIGHBOURS)
+    ends = np.cumsum(counts)
+    out: list[list[NDArray[np.int64]]] = []
+    k = 0
+    for rows_r in owner:
+        out.append([flat[ends[i] - counts[i]:ends[i]] for i in range(k, k + rows_r.size)])
+        k += rows_r.size
+    return out
+
+
+def _touching(owner, sorted_owner, lo, hi, lower, upper, tol, most):  # type: ignore[no-untyped-def]
+    """Per row, the regions ``sorted_owner[lo:hi]`` but its own whose bounding box meets its region's.
+
+    At most ``most`` per row: those whose bounding boxes overlap its region's the most.
+    """
+    n = lower.shape[1]
+    counts = np.zeros(owner.size, np.int64)
+    flat = np.empty(owner.size * most, np.int64)
+    m = 0
+    for k in range(owner.size):
+        r = owner[k]
+        found = []
+        overlap = []
+        for q in range(lo[k], hi[k]):
+            other = sorted_owner[q]
+            if other == r:
+                continue
+            v = 1.0
+            for j in range(n):
+                side = min(upper[other, j], upper[r, j]) - max(lower[other, j], lower[r, j])
+                if side < -tol:
+                    v = -1.0
+                    break
+                v *= max(side, tol)
+            if v >= 0.0:
+                found.append(other)
+                overlap.append(-v)
+        if len(found) > 0:
+            order = np.argsort(np.array(overlap), kind="mergesort")
+            for t in range(min(most, len(found))):
+                flat[m] = found[order[t]]
+                m += 1
+                counts[k] += 1
+    return flat[:m], counts
+
+
+if numba is not None:
+    _touching = numba.njit(cache=True)(_touching)
+
+
+def _domain_rows(problem: MpcProblem, p: Partition, across: list[list[NDArray[np.int64]]],
+                 decimals: int = 6) -> list[NDArray[np.float64]]:
+    """Per sequence, halfspaces ``[a | b]`` (normalised parameter) that hold on its whole feasible set.
+
+    The candidates are the region rows with no region across them (the border of the regions'
+    union). One LP per distinct candidate, over the decision and the parameter, proves that the
+    program has no feasible point beyond it; a candidate that fails (a row inside the feasible set,
+    whose neighbour the partition lacks) is dropped.
+    """
+    from .locate import _box_rows
+    from .mpqp import _lp
+
+    out = []
+    for s, prog in enumerate(problem.sequences):
+        rows = []
+        for r in np.flatnonzero(p.sequence == s).tolist():
+            A, b = p.region_rows(r)
+            keep = ~_box_rows(A, b)
+            rows.extend(np.r_[a, beta] for a, beta, nb in zip(A[keep], b[keep], across[r]) if nb.size == 0)
+        if not rows:
+            out.append(np.zeros((0, p.center.size + 1)))
+            continue
+        candidates = np.unique(np.round(np.array(rows), decimals), axis=0)
+        nz, d = prog.nz, p.center.size
+        # G z - S th <= w, T th <= t, -1 <= th <= 1 over [z, th].
+        M = np.vstack([np.hstack([prog.G, -prog.S]), np.hstack([np.zeros((prog.T.shape[0], nz)), prog.T]),
+                       np.hstack([np.zeros((d, nz)), np.eye(d)]), np.hstack([np.zeros((d, nz)), -np.eye(d)])])
+        upper = np.concatenate([prog.w, prog.t, np.ones(2 * d)])
+        kept = []
+        for row in candidates:
+            a, beta = row[:d] / np.linalg.norm(row[:d]), row[d] / np.linalg.norm(row[:d])
+            x = _lp(np.concatenate([np.zeros(nz), -a]), M, upper)
+            if x is not None and a @ x[nz:] <= beta + 1e-7:
+                kept.append(np.r_[a, beta + 1e-7])
+        out.append(np.array(kept).reshape(-1, d + 1))
+    return out
+
+
+_location = tuple.__new__
+"""``Location`` from the lookup's ``(region, cost)`` without the keyword handling of its constructor."""
+
