@@ -12,9 +12,10 @@ controller issued itself, and the drive-shaft torque reference. The clutch input
 ``T_c`` of the design model is the clutch torque capacity demand.
 
 * :class:`ExplicitMpcController` looks ``theta`` up in the partition built by
-  ``clutch_ros build-empc`` (through the LP value function for the
-  infinity norm: compiled, on a tree that prunes the value pieces,
-  :class:`~clutch_ros.mpc.kernel.TreeLocator`, with
+  ``clutch_ros build-empc`` (for the infinity norm, compiled: a walk between
+  neighbouring regions from the previous answer, else a tree of boxes whose
+  leaves list the regions that can hold their points,
+  :class:`~clutch_ros.mpc.kernel.TreeLocator`, with the value-function search
   :class:`~clutch_ros.mpc.locate.ValueLocator` as the numpy reference; a search
   tree for the quadratic cost) and applies the first move of the cheapest region
   that contains it.
