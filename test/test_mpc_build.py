@@ -1,4 +1,4 @@
-"""Offline build: the quadratic-cost option with its search tree, and the build-empc command."""
+"""Offline build: the quadratic-cost option with its search tree, worker processes, and the build-empc command."""
 
 from __future__ import annotations
 
@@ -46,6 +46,18 @@ def test_build_command_writes_a_partition_the_controller_accepts(tmp_path: Path,
     assert not explicit.fallback and explicit.region >= 0
     assert explicit.command.clutch_torque == pytest.approx(online.command.clutch_torque, abs=1e-6)
     assert explicit.command.engine_torque == pytest.approx(online.command.engine_torque, abs=1e-5)
+
+
+def test_worker_processes_build_the_same_partition() -> None:
+    """The sequences are explored side by side in two processes; the partition is the serial one."""
+    config = EmpcConfig(horizon=1)
+    serial = build_partition(DrivelineParams(), config, progress=False, samples=500, jobs=1)
+    parallel = build_partition(DrivelineParams(), config, progress=False, samples=500, jobs=2)
+    assert serial.header["build_jobs"] == 1 and parallel.header["build_jobs"] == 2
+    assert serial.nregions == parallel.nregions > 0
+    for name in ("offsets", "A", "b", "law", "cost_linear", "cost_constant", "sequence", "lower", "upper"):
+        np.testing.assert_array_equal(getattr(serial, name), getattr(parallel, name), err_msg=name)
+    assert [s["regions"] for s in serial.header["sequences"]] == [s["regions"] for s in parallel.header["sequences"]]
 
 
 def test_build_command_refuses_a_bad_config(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

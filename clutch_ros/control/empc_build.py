@@ -32,6 +32,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--samples", type=int, default=20000, help="random points per completion round of each sequence")
     parser.add_argument("--rounds", type=int, default=40, help="at most this many completion rounds per sequence")
     parser.add_argument("--seed", type=int, default=0, help="seed of the completion sampling")
+    parser.add_argument("--jobs", type=int, default=0,
+                        help="worker processes exploring mode sequences side by side (0: one per CPU)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.add_argument("--json", action="store_true", help="print the build summary as JSON")
     return parser
@@ -47,7 +49,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"clutch_ros build-empc: {exc}", file=sys.stderr)
         return 2
     partition = build_partition(plant, config, progress=not args.quiet, samples=args.samples, rounds=args.rounds,
-                                seed=args.seed,
+                                seed=args.seed, jobs=args.jobs,
                                 log=None if args.quiet else (lambda text: print(text, file=sys.stderr)))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

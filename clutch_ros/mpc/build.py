@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
+import multiprocessing
 import os
 import platform
 import time
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -14,43 +17,50 @@ from ..params import DrivelineParams
 from .locate import SearchTree, build_search_tree
 from .mpqp import CriticalRegion, explore_sequence
 from .partition import SOLVER_VERSION, Partition
-from .problem import PARAMETER_NAMES, EmpcConfig, MpcProblem
+from .problem import PARAMETER_NAMES, EmpcConfig, MpcProblem, SequenceProgram
 
 __all__ = ["build_partition", "assemble_partition"]
 
 
 def build_partition(plant: DrivelineParams, config: EmpcConfig, *, progress: bool = True,
-                    samples: int = 20000, rounds: int = 40, seed: int = 0,
+                    samples: int = 20000, rounds: int = 40, seed: int = 0, jobs: int = 0,
                     log: Callable[[str], None] | None = None) -> Partition:
     """Solve the launch MPC of ``config`` for ``plant`` explicitly.
 
     One mpQP per realisable mode sequence (:func:`~clutch_ros.mpc.mpqp.explore_sequence`);
     overlaps between sequences stay in the partition and are resolved online
     by the smallest region cost. ``progress`` shows tqdm bars over sequences
-    and regions.
+    and regions. The sequences are independent and seeded apart, so ``jobs``
+    worker processes (0: one per CPU, 1: none) explore them side by side, the
+    largest first, and the partition is the same for any ``jobs``.
     """
     from tqdm import tqdm
 
     problem = MpcProblem(plant, config)
     start = time.perf_counter()
     load_before = os.getloadavg()
-    regions: list[CriticalRegion] = []
-    per_sequence = []
-    with tqdm(total=len(problem.sequences), desc=f"N={config.horizon} mode sequences", unit="seq",
+    count = len(problem.sequences)
+    jobs = min(jobs if jobs > 0 else (os.cpu_count() or 1), count)
+    found: list[list[CriticalRegion]] = [[] for _ in range(count)]
+    per_sequence: list[dict[str, object]] = [{} for _ in range(count)]
+    with tqdm(total=count, desc=f"N={config.horizon} mode sequences", unit="seq",
               disable=not progress, dynamic_ncols=True) as bar_seq, \
             tqdm(desc="critical regions", unit="reg", disable=not progress, dynamic_ncols=True) as bar_reg:
-        for index, prog in enumerate(problem.sequences):
-            t0 = time.perf_counter()
-            completion: dict[str, float] = {}
-            found = explore_sequence(prog, index, samples=samples, rounds=rounds, seed=seed, tick=bar_reg.update,
-                                     report=completion)
-            regions.extend(found)
-            per_sequence.append({"modes": [("slip", "stick")[m] for m in prog.modes], "regions": len(found),
-                                 "seconds": round(time.perf_counter() - t0, 3), **completion})
+
+        def finished(index: int, regions: list[CriticalRegion], completion: dict[str, float], seconds: float) -> None:
+            found[index] = regions
+            per_sequence[index] = {"modes": [("slip", "stick")[m] for m in problem.sequences[index].modes],
+                                   "regions": len(regions), "seconds": round(seconds, 3), **completion}
             bar_seq.update(1)
             if log is not None:
-                log(f"sequence {index} {per_sequence[-1]['modes']}: {len(found)} regions "
-                    f"in {per_sequence[-1]['seconds']:.1f} s")
+                log(f"sequence {index} {per_sequence[index]['modes']}: {len(regions)} regions in {seconds:.1f} s")
+
+        if jobs <= 1:
+            for index, prog in enumerate(problem.sequences):
+                finished(index, *_explore(prog, index, samples, rounds, seed, bar_reg.update))
+        else:
+            _explore_in_parallel(problem, jobs, samples, rounds, seed, bar_reg, finished)
+    regions = [r for part in found for r in part]
     region_seconds = time.perf_counter() - start
     tree = None
     if problem.quadratic:
@@ -71,10 +81,58 @@ def build_partition(plant: DrivelineParams, config: EmpcConfig, *, progress: boo
         "region_seconds": round(region_seconds, 3),
         "build_load_average": [round(x, 2) for x in load_before],
         "build_host_cpus": os.cpu_count(),
+        "build_jobs": jobs,
         "python": platform.python_version(),
         "built_at_unix": int(time.time()),
     }
     return assemble_partition(problem, regions, tree, header)
+
+
+def _explore(prog: SequenceProgram, index: int, samples: int, rounds: int, seed: int,
+             tick: Callable[[int], object] | None) -> tuple[list[CriticalRegion], dict[str, float], float]:
+    t0 = time.perf_counter()
+    completion: dict[str, float] = {}
+    regions = explore_sequence(prog, index, samples=samples, rounds=rounds, seed=seed, tick=tick, report=completion)
+    return regions, completion, time.perf_counter() - t0
+
+
+_counter: Any = None
+
+
+def _tick(n: int) -> None:
+    with _counter.get_lock():
+        _counter.value += n
+
+
+def _worker(counter: Any) -> None:
+    global _counter
+    _counter = counter
+
+
+def _explore_counted(prog: SequenceProgram, index: int, samples: int, rounds: int,
+                     seed: int) -> tuple[list[CriticalRegion], dict[str, float], float]:
+    return _explore(prog, index, samples, rounds, seed, _tick)
+
+
+def _explore_in_parallel(problem: MpcProblem, jobs: int, samples: int, rounds: int, seed: int, bar: Any,
+                         finished: Callable[[int, list[CriticalRegion], dict[str, float], float], None]) -> None:
+    """Explore the sequences in ``jobs`` processes; a shared counter feeds the region bar."""
+    context = multiprocessing.get_context("spawn")
+    counter = context.Value("q", 0)
+    # The longest first: more steps in slip keep more constraints apart, and more regions.
+    order = sorted(range(len(problem.sequences)), key=lambda k: -sum(m == 0 for m in problem.sequences[k].modes))
+    with concurrent.futures.ProcessPoolExecutor(jobs, mp_context=context, initializer=_worker,
+                                                initargs=(counter,)) as pool:
+        futures = {pool.submit(_explore_counted, problem.sequences[k], k, samples, rounds, seed): k for k in order}
+        pending = set(futures)
+        shown = 0
+        while pending:
+            done, pending = concurrent.futures.wait(pending, timeout=0.2,
+                                                    return_when=concurrent.futures.FIRST_COMPLETED)
+            bar.update(counter.value - shown)
+            shown = counter.value
+            for future in done:
+                finished(futures[future], *future.result())
 
 
 def assemble_partition(problem: MpcProblem, regions: list[CriticalRegion], tree: SearchTree | None,
