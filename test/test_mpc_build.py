@@ -36,6 +36,9 @@ def test_build_command_writes_a_partition_the_controller_accepts(tmp_path: Path,
     assert main(["--horizon", "1", "--out", str(out), "--samples", "500", "--quiet", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["horizon"] == 1 and summary["regions"] > 0 and summary["mode_sequences"] == 2
+    # It also built the controller's point-location arrays into the cache directory.
+    assert summary["locator_seconds"] is not None
+    assert list(Path(summary["locator_cache"]).glob("locator-*.npz"))
     assert load_partition(out).nregions == summary["regions"]
     ctrl = ExplicitMpcController(DrivelineParams(), partition_file=str(out), horizon=1)
     y = Measurement(stamp_ns=0, engine_speed=200.0, clutch_speed=20.0, wheel_speed=1.4, engine_torque=40.0,
@@ -75,3 +78,35 @@ def test_outside_the_box_the_fallback_acts_and_is_counted() -> None:
     assert out.fallback and out.region == -1 and ctrl.fallback_steps == 1
     cfg = ctrl.config
     assert 10.0 + cfg.step_min[0] - 1e-9 <= out.command.clutch_torque <= 10.0 + cfg.step_max[0] + 1e-9
+
+
+def test_ctrl_c_stops_the_build_and_its_workers(tmp_path: Path) -> None:
+    """SIGINT mid-build ends the command and every worker process it started, and writes nothing."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "n3.npz"
+    proc = subprocess.Popen([sys.executable, "-m", "clutch_ros", "build-empc", "--horizon", "3", "--jobs", "2",
+                             "--out", str(out), "--quiet"], stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        time.sleep(6.0)                                  # the workers are exploring by now
+        children = [int(p) for p in Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()]
+        assert len(children) >= 2
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130 and "interrupted" in err and not out.exists()
+    deadline = time.monotonic() + 10.0
+    while any(Path(f"/proc/{pid}").exists() for pid in children) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    for pid in children:
+        if Path(f"/proc/{pid}").exists():
+            os.kill(pid, signal.SIGKILL)
+            raise AssertionError(f"worker {pid} outlived the build")

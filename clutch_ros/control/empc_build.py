@@ -10,11 +10,14 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
+from ..mpc import kernel
 from ..mpc.build import build_partition
 from ..mpc.partition import save_partition
+from ..mpc.problem import MpcProblem
 from ..params import DrivelineParams, ParameterError
 from .empc import design_config
 
@@ -48,18 +51,29 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ParameterError as exc:
         print(f"clutch_ros build-empc: {exc}", file=sys.stderr)
         return 2
-    partition = build_partition(plant, config, progress=not args.quiet, samples=args.samples, rounds=args.rounds,
-                                seed=args.seed, jobs=args.jobs,
-                                log=None if args.quiet else (lambda text: print(text, file=sys.stderr)))
+    try:
+        partition = build_partition(plant, config, progress=not args.quiet, samples=args.samples, rounds=args.rounds,
+                                    seed=args.seed, jobs=args.jobs,
+                                    log=None if args.quiet else (lambda text: print(text, file=sys.stderr)))
+    except KeyboardInterrupt:
+        print("clutch_ros build-empc: interrupted; no partition written", file=sys.stderr)
+        return 130
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     save_partition(out, partition)
     h = partition.header
+    locator_seconds = None
+    if partition.cost_quadratic is None and kernel.available():
+        # The controller's point-location arrays, kept in the cache directory for its first start.
+        started = time.perf_counter()
+        kernel.TreeLocator(partition, problem=MpcProblem(plant, config))
+        locator_seconds = round(time.perf_counter() - started, 2)
     summary = {
         "file": str(out), "bytes": out.stat().st_size, "horizon": h["horizon"], "cost": h["cost"],
         "regions": h["regions"], "distinct_laws": h["distinct_laws"], "mode_sequences": h["mode_sequences"],
         "halfspaces": h["halfspaces"], "build_seconds": h["build_seconds"], "region_seconds": h["region_seconds"],
         "load_average_at_start": h["build_load_average"], "digest": h["digest"],
+        "locator_seconds": locator_seconds, "locator_cache": str(kernel.cache_dir() or ""),
     }
     if args.json:
         print(json.dumps(summary, indent=2))
@@ -68,4 +82,6 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"{summary['distinct_laws']} distinct first-move laws, {summary['mode_sequences']} mode sequences, "
               f"built in {summary['build_seconds']:.1f} s (load average {summary['load_average_at_start'][0]:.2f}); "
               f"wrote {out} ({summary['bytes'] / 1e6:.2f} MB)")
+        if locator_seconds is not None:
+            print(f"point location built in {locator_seconds:.1f} s, kept in {summary['locator_cache'] or 'memory only'}")
     return 0

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
 import multiprocessing
 import os
@@ -116,23 +115,23 @@ def _explore_counted(prog: SequenceProgram, index: int, samples: int, rounds: in
 
 def _explore_in_parallel(problem: MpcProblem, jobs: int, samples: int, rounds: int, seed: int, bar: Any,
                          finished: Callable[[int, list[CriticalRegion], dict[str, float], float], None]) -> None:
-    """Explore the sequences in ``jobs`` processes; a shared counter feeds the region bar."""
+    """Explore the sequences in ``jobs`` processes; a shared counter feeds the region bar.
+
+    Leaving early (an error, Ctrl-C) terminates the workers.
+    """
     context = multiprocessing.get_context("spawn")
     counter = context.Value("q", 0)
     # The longest first: more steps in slip keep more constraints apart, and more regions.
     order = sorted(range(len(problem.sequences)), key=lambda k: -sum(m == 0 for m in problem.sequences[k].modes))
-    with concurrent.futures.ProcessPoolExecutor(jobs, mp_context=context, initializer=_worker,
-                                                initargs=(counter,)) as pool:
-        futures = {pool.submit(_explore_counted, problem.sequences[k], k, samples, rounds, seed): k for k in order}
-        pending = set(futures)
+    with context.Pool(jobs, initializer=_worker, initargs=(counter,)) as pool:
+        pending = {k: pool.apply_async(_explore_counted, (problem.sequences[k], k, samples, rounds, seed)) for k in order}
         shown = 0
         while pending:
-            done, pending = concurrent.futures.wait(pending, timeout=0.2,
-                                                    return_when=concurrent.futures.FIRST_COMPLETED)
+            time.sleep(0.2)
             bar.update(counter.value - shown)
             shown = counter.value
-            for future in done:
-                finished(futures[future], *future.result())
+            for k in [k for k, result in pending.items() if result.ready()]:
+                finished(k, *pending.pop(k).get())
 
 
 def assemble_partition(problem: MpcProblem, regions: list[CriticalRegion], tree: SearchTree | None,
