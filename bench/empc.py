@@ -214,7 +214,7 @@ def unfinished_build(horizon: int, log_file: str) -> dict[str, object]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--horizons", type=int, nargs="+", default=[2, 3, 4])
+    parser.add_argument("--horizons", type=int, nargs="*", default=[2, 3, 4])
     parser.add_argument("--partition", action="append", default=[], metavar="N=FILE",
                         help="use a partition built earlier for horizon N")
     parser.add_argument("--unfinished", action="append", default=[], metavar="N=LOG",
