@@ -171,7 +171,7 @@ def test_the_tree_lists_every_region_that_contains_a_point_of_its_leaf() -> None
     """The boxes drop a region only where it provably contains no point: every region that holds a
     point (brute force over all regions) is in the point's leaf, and no point outside a sequence's
     feasible-set halfspaces lies in one of its regions."""
-    from clutch_ros.mpc.kernel import _domain_rows, _neighbours, build_region_tree
+    from clutch_ros.mpc.region_tree import _domain_rows, _neighbours, build_region_tree
 
     p = load_partition(packaged_partition_path())
     values = ValueLocator(p, warm_start=False)
@@ -205,24 +205,24 @@ def test_a_built_locator_is_kept_on_disk_and_a_damaged_copy_is_built_again(tmp_p
                                                                             monkeypatch: pytest.MonkeyPatch) -> None:
     """A second process that locates in the same partition loads the arrays the first one built;
     a truncated file is replaced by a fresh build with the same answers."""
-    from clutch_ros.mpc import kernel
+    from clutch_ros.mpc import region_tree
 
     monkeypatch.setenv("CLUTCH_ROS_CACHE_DIR", str(tmp_path))
-    monkeypatch.setattr(kernel, "_CACHE", {})
+    monkeypatch.setattr(region_tree, "_CACHE", {})
     p = load_partition(packaged_partition_path())
     theta = p.center + 0.3 * p.halfwidth
     expected = TreeLocator(p, warm_start=False, max_depth=10).locate(theta)
     (cached,) = tmp_path.glob("locator-*.npz")
-    real_build, builds = kernel._build, []
+    real_build, builds = region_tree._build, []
 
     def counting(*args):  # type: ignore[no-untyped-def]
         builds.append(args)
         return real_build(*args)
 
-    monkeypatch.setattr(kernel, "_build", counting)
+    monkeypatch.setattr(region_tree, "_build", counting)
     for damage, rebuilt in ((None, 0), (1000, 1), (None, 1)):
         if damage is not None:
             cached.write_bytes(cached.read_bytes()[:damage])
-        monkeypatch.setattr(kernel, "_CACHE", {})          # as in a new process
+        monkeypatch.setattr(region_tree, "_CACHE", {})          # as in a new process
         assert TreeLocator(p, warm_start=False, max_depth=10).locate(theta) == expected
         assert len(builds) == rebuilt

@@ -14,7 +14,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from ..mpc import kernel
+from ..mpc import kernel, region_tree
 from ..mpc.build import build_partition
 from ..mpc.partition import save_partition
 from ..mpc.problem import MpcProblem
@@ -73,7 +73,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "regions": h["regions"], "distinct_laws": h["distinct_laws"], "mode_sequences": h["mode_sequences"],
         "halfspaces": h["halfspaces"], "build_seconds": h["build_seconds"], "region_seconds": h["region_seconds"],
         "load_average_at_start": h["build_load_average"], "digest": h["digest"],
-        "locator_seconds": locator_seconds, "locator_cache": str(kernel.cache_dir() or ""),
+        "locator_seconds": locator_seconds, "locator_cache": str(region_tree.cache_dir() or ""),
     }
     if args.json:
         print(json.dumps(summary, indent=2))
