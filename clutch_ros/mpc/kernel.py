@@ -24,7 +24,10 @@ same answer from a few halfspace tests:
   that holds it (consecutive samples of a launch mostly stay in their region or
   step to a neighbour). Sequences not found that way go down the tree to the
   point's leaf, whose regions are tested in turn (bounding box, then rows),
-  skipping a sequence whose feasible-set halfspaces the point violates. The
+  skipping a sequence whose feasible-set halfspaces the point violates. A leaf
+  lists its regions sequence by sequence, each list led by its length, so a
+  sequence already found or skipped costs one read, however many regions the
+  leaf holds. The
   cheapest region found wins, ties to the lower sequence index, and its law
   gives the first move.
 
@@ -62,9 +65,6 @@ INSIDE_TOL = 1e-9
 # Integer header: sizes and state, then the offsets of each part in the integer and the float arrays.
 (_N, _NU, _NSEQ, _WARM, _LAST, _I_RPIECE, _I_DOMAIN, _F_P, _F_PB, _F_LAW_K, _F_LAW_k, _F_U, _F_DOMAIN) = range(13)
 _HEADER = 13
-_SEQ_BITS = 4
-_SEQ_MASK = (1 << _SEQ_BITS) - 1
-"""An item of a leaf is ``block << _SEQ_BITS | sequence``: at most 16 mode sequences (horizon 15)."""
 _WALK = 6
 """Steps of the warm start's walk from the previous region before the tree takes over."""
 
@@ -92,19 +92,17 @@ def _lookup(theta: NDArray[np.float64], F: NDArray[np.float64], I: NDArray[np.in
         e = 0
         while F[3 * e + 1] >= 0.0:
             e = e + 1 if theta[int(F[3 * e + 1])] <= F[3 * e] else int(F[3 * e + 2])
-        checked = absent = 0
-        for q in range(int(F[3 * e]), int(F[3 * e + 2])):
-            item = I[q]
-            s = item & _SEQ_MASK
-            if I[last + s] >= 0:
-                continue
-            bit = 1 << s
-            if not checked & bit:
-                checked |= bit
-                if _outside_domain(theta, F, I, s, n):
-                    absent |= bit
-            if not absent & bit and _inside(theta, F, item >> _SEQ_BITS, n):
-                I[last + s] = item >> _SEQ_BITS
+        # The leaf: per sequence, the number of its regions, then their blocks.
+        q = int(F[3 * e])
+        for s in range(nseq):
+            count = I[q]
+            q += 1
+            if count > 0 and I[last + s] < 0 and not _outside_domain(theta, F, I, s, n):
+                for t in range(q, q + count):
+                    if _inside(theta, F, I[t], n):
+                        I[last + s] = I[t]
+                        break
+            q += count
     P, Pb, rpiece = I[_F_P], I[_F_PB], I[_I_RPIECE]
     best_region, best_cost = -1, np.inf
     for s in range(nseq):
@@ -208,9 +206,9 @@ def _walk(theta, F, I, block, n):  # type: ignore[no-untyped-def]  # noqa: E741
                 violated = True
                 for q in range(int(F[row + n + 1]), int(F[row + n + 2])):
                     other = I[q]
-                    if other != step and _in_bounding_box(theta, F, other, n):
+                    if other != step and other != block:
                         worst = _worst_row(theta, F, other, n)
-                        if worst <= INSIDE_TOL:
+                        if worst <= INSIDE_TOL and _in_bounding_box(theta, F, other, n):
                             return other
                         if worst < least:
                             step, least = other, worst

@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .kernel import (_F_DOMAIN, _F_LAW_K, _F_LAW_k, _F_P, _F_PB, _F_U, _HEADER, _I_DOMAIN, _I_RPIECE, _LAST, _N,
-                     _NSEQ, _NU, _SEQ_BITS, numba)
+                     _NSEQ, _NU, numba)
 from .locate import ValueLocator
 from .partition import Partition
 from .problem import MpcProblem
@@ -37,7 +37,7 @@ PRUNE_MARGIN = 1e-8
 _NEIGHBOURS = 8
 """Regions listed across each row for the walk, those whose bounding boxes overlap the region's the most."""
 _CACHE: dict[tuple[object, ...], tuple[NDArray[np.float64], NDArray[np.int64], dict[str, Any]]] = {}
-LAYOUT = 1
+LAYOUT = 2
 """Version of the arrays' layout, part of the name of their files in the cache directory."""
 
 
@@ -309,8 +309,6 @@ def _build(p: Partition, problem: MpcProblem | None, leaf_regions: int,
     values = ValueLocator(p, warm_start=False)
     c, h = p.center, p.halfwidth
     n, nu, nseq = c.size, values._law_K.shape[1], p.modes.shape[0]
-    if nseq > 1 << _SEQ_BITS:
-        raise ValueError(f"the compiled locator takes at most {1 << _SEQ_BITS} mode sequences, not {nseq}")
     # Each region's halfspaces in the physical parameter (the box rows dropped), from its piece's group.
     rpiece = np.full(p.nregions, -1, np.int64)
     rows: list[NDArray[np.float64]] = [np.zeros((0, n + 1))] * p.nregions
@@ -335,11 +333,13 @@ def _build(p: Partition, problem: MpcProblem | None, leaf_regions: int,
         p.A, p.b, p.offsets, p.lower, p.upper, p.sequence.astype(np.int64), rpiece, P * h, P @ c + Pb,
         leaf_regions=leaf_regions, max_depth=max_depth)
     # Split values in the physical parameter: th[j] <= v  <=>  theta[j] <= c[j] + h[j] v.
-    records = _preorder(root, dims, c[dims] + h[dims] * split, left, right, leaf_ptr + _HEADER)
+    # A leaf also holds one count per sequence (see below).
+    records = _preorder(root, dims, c[dims] + h[dims] * split, left, right,
+                        leaf_ptr + nseq * np.arange(leaf_ptr.size) + _HEADER)
     sizes = np.array([2 + 2 * n + rows[r].shape[0] * (n + 3) for r in range(p.nregions)], np.int64)
     block_at = records.size + np.concatenate([[0], np.cumsum(sizes)[:-1]])
     # The regions across each row, listed after the header, the leaves, the pieces and the warm start.
-    lists_at = _HEADER + items.size + p.nregions + nseq
+    lists_at = _HEADER + items.size + (leaf_ptr.size - 1) * nseq + p.nregions + nseq
     flat = [nb for region in across for nb in region]
     ends = lists_at + np.cumsum([nb.size for nb in flat])
     lists = block_at[np.concatenate(flat)] if flat else np.zeros(0, np.int64)
@@ -355,11 +355,20 @@ def _build(p: Partition, problem: MpcProblem | None, leaf_regions: int,
     at = np.concatenate([[0], np.cumsum([part.size for part in float_parts])])
     header = np.zeros(_HEADER, np.int64)
     header[[_N, _NU, _NSEQ]] = [n, nu, nseq]
-    header[_I_RPIECE] = _HEADER + items.size
+    header[_I_RPIECE] = _HEADER + items.size + (leaf_ptr.size - 1) * nseq
     header[_LAST] = header[_I_RPIECE] + p.nregions
     header[_I_DOMAIN] = lists_at + lists.size
     header[[_F_P, _F_PB, _F_LAW_K, _F_LAW_k, _F_U, _F_DOMAIN]] = at[-7:-1]
-    tagged = block_at[items] << _SEQ_BITS | p.sequence.astype(np.int64)[items]
+    # Each leaf as, per sequence, the number of its regions and then their blocks.
+    leaf_of = np.repeat(np.arange(leaf_ptr.size - 1), np.diff(leaf_ptr))
+    seq_of = p.sequence.astype(np.int64)[items]
+    counts = np.bincount(leaf_of * nseq + seq_of, minlength=(leaf_ptr.size - 1) * nseq).reshape(-1, nseq)
+    tagged = np.empty(items.size + counts.size, np.int64)
+    at_leaf = leaf_ptr[:-1] + nseq * np.arange(leaf_ptr.size - 1)
+    before = np.cumsum(counts, axis=1) - counts        # regions of lower sequences in the leaf
+    tagged[(at_leaf[:, None] + before + np.arange(nseq)).ravel()] = counts.ravel()
+    rank = np.arange(items.size) - leaf_ptr[leaf_of]   # place in the leaf, sorted by sequence
+    tagged[at_leaf[leaf_of] + rank + seq_of + 1] = block_at[items]
     ints = np.ascontiguousarray(np.concatenate([header, tagged, rpiece, np.full(nseq, -1), lists, domain_ptr]),
                                 dtype=np.int64)
     floats = np.ascontiguousarray(np.concatenate(float_parts), dtype=np.float64)
