@@ -226,3 +226,21 @@ def test_a_built_locator_is_kept_on_disk_and_a_damaged_copy_is_built_again(tmp_p
         monkeypatch.setattr(region_tree, "_CACHE", {})          # as in a new process
         assert TreeLocator(p, warm_start=False, max_depth=10).locate(theta) == expected
         assert len(builds) == rebuilt
+
+
+def test_the_locator_cache_follows_its_variable_and_needs_no_home(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``CLUTCH_ROS_CACHE_DIR`` moves the disk cache or (empty) turns it off; no home directory turns it off."""
+    from clutch_ros.mpc.region_tree import cache_dir
+
+    monkeypatch.setenv("CLUTCH_ROS_CACHE_DIR", "/some/where")
+    assert cache_dir() == Path("/some/where")
+    monkeypatch.setenv("CLUTCH_ROS_CACHE_DIR", "")
+    assert cache_dir() is None
+    monkeypatch.delenv("CLUTCH_ROS_CACHE_DIR")
+    assert cache_dir() == Path.home() / ".cache" / "clutch_ros"
+
+    def no_home(cls: type) -> Path:
+        raise RuntimeError("Could not determine home directory.")
+
+    monkeypatch.setattr(Path, "home", classmethod(no_home))
+    assert cache_dir() is None                      # then the arrays are kept for the process only

@@ -252,11 +252,14 @@ def _preorder(root, dims, split, left, right, leaf_ptr):  # type: ignore[no-unty
 def cache_dir() -> Path | None:
     """Where built locators are kept between processes: ``$CLUTCH_ROS_CACHE_DIR``, else ``~/.cache/clutch_ros``.
 
-    ``CLUTCH_ROS_CACHE_DIR=""`` turns the disk cache off.
+    ``CLUTCH_ROS_CACHE_DIR=""`` turns the disk cache off, and so does a process without a home directory.
     """
     path = os.environ.get("CLUTCH_ROS_CACHE_DIR")
     if path is None:
-        return Path.home() / ".cache" / "clutch_ros"
+        try:
+            return Path.home() / ".cache" / "clutch_ros"
+        except RuntimeError:
+            return None
     return Path(path) if path else None
 
 
