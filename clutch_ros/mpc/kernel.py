@@ -47,7 +47,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from .locate import Location
+from .locate import Location, ValueLocator
 from .online import TIE_TOLERANCE
 from .partition import Partition
 from .problem import MpcProblem
@@ -132,6 +132,14 @@ def _piece_value(theta, F, P, Pb, k, n):  # type: ignore[no-untyped-def]
     return v
 
 
+def _excess(theta, F, row, n):  # type: ignore[no-untyped-def]
+    """``a.theta - b`` for the row ``[a (n), b]`` stored at ``row``."""
+    excess = -F[row + n]
+    for j in range(n):
+        excess += F[row + j] * theta[j]
+    return excess
+
+
 def _inside(theta, F, block, n):  # type: ignore[no-untyped-def]
     """Whether the region stored at ``block`` contains ``theta``: its bounding box, then its halfspaces.
 
@@ -142,10 +150,7 @@ def _inside(theta, F, block, n):  # type: ignore[no-untyped-def]
         return False
     row = block + 2 + 2 * n
     for _ in range(int(F[block + 1])):
-        excess = -F[row + n]
-        for j in range(n):
-            excess += F[row + j] * theta[j]
-        if excess > INSIDE_TOL:
+        if _excess(theta, F, row, n) > INSIDE_TOL:
             return False
         row += n + 3
     return True
@@ -155,10 +160,7 @@ def _outside_domain(theta, F, I, s, n):  # type: ignore[no-untyped-def]  # noqa:
     """Whether ``theta`` violates one of the halfspaces proven to hold on the feasible set of sequence ``s``."""
     row = I[_F_DOMAIN] + I[I[_I_DOMAIN] + s] * (n + 1)
     for _ in range(I[I[_I_DOMAIN] + s], I[I[_I_DOMAIN] + s + 1]):
-        excess = -F[row + n]
-        for j in range(n):
-            excess += F[row + j] * theta[j]
-        if excess > INSIDE_TOL:
+        if _excess(theta, F, row, n) > INSIDE_TOL:
             return True
         row += n + 1
     return False
@@ -179,10 +181,7 @@ def _worst_row(theta, F, block, n):  # type: ignore[no-untyped-def]
     worst = -np.inf
     row = block + 2 + 2 * n
     for _ in range(int(F[block + 1])):
-        excess = -F[row + n]
-        for j in range(n):
-            excess += F[row + j] * theta[j]
-        worst = max(worst, excess)
+        worst = max(worst, _excess(theta, F, row, n))
         row += n + 3
     return worst
 
@@ -191,18 +190,15 @@ def _walk(theta, F, I, block, n):  # type: ignore[no-untyped-def]  # noqa: E741
     """The region that contains ``theta``, found by walking from the region at ``block``; -1 if not found.
 
     From the current region, across each halfspace that ``theta`` violates, to the neighbour there
-    that contains ``theta``; failing that, on to the neighbour (among those whose bounding box
-    contains ``theta``) that it violates least, for at most ``_WALK`` steps.
+    that contains ``theta``; failing that, on to the neighbour across those halfspaces that it
+    violates least, for at most ``_WALK`` steps.
     """
     for _ in range(_WALK):
         step, least = -1, np.inf
         row = block + 2 + 2 * n
         violated = False
         for _ in range(int(F[block + 1])):
-            excess = -F[row + n]
-            for j in range(n):
-                excess += F[row + j] * theta[j]
-            if excess > INSIDE_TOL:
+            if _excess(theta, F, row, n) > INSIDE_TOL:
                 violated = True
                 for q in range(int(F[row + n + 1]), int(F[row + n + 2])):
                     other = I[q]
@@ -223,6 +219,7 @@ def _walk(theta, F, I, block, n):  # type: ignore[no-untyped-def]  # noqa: E741
 
 if numba is not None:
     _piece_value = numba.njit(cache=True, inline="always")(_piece_value)
+    _excess = numba.njit(cache=True, inline="always")(_excess)
     _inside = numba.njit(cache=True)(_inside)
     _worst_row = numba.njit(cache=True)(_worst_row)
     _outside_domain = numba.njit(cache=True)(_outside_domain)
@@ -273,8 +270,7 @@ class TreeLocator:
         last = self._ints[_LAST]
         self._ints[last:last + self._ints[_NSEQ]] = -1
 
-    def in_box(self, theta: NDArray[np.float64]) -> bool:
-        return bool((theta >= self._lo).all() and (theta <= self._hi).all())
+    in_box = ValueLocator.in_box
 
     def locate(self, theta: NDArray[np.float64]) -> Location:
         """Region of least cost containing ``theta`` (region -1 if none), and its cost."""
@@ -284,10 +280,6 @@ class TreeLocator:
         """First move ``u_0`` (Nm) at ``theta``, and where it was found."""
         found = lookup(theta, self._floats, self._ints)
         return (self._u.copy() if found[0] >= 0 else None), _location(Location, found)
-
-
-
-
 
 
 _location = tuple.__new__
