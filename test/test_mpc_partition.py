@@ -171,7 +171,7 @@ def test_the_tree_lists_every_region_that_contains_a_point_of_its_leaf() -> None
     """The boxes drop a region only where it provably contains no point: every region that holds a
     point (brute force over all regions) is in the point's leaf, and no point outside a sequence's
     feasible-set halfspaces lies in one of its regions."""
-    from clutch_ros.mpc.region_tree import _domain_rows, _neighbours, build_region_tree
+    from clutch_ros.mpc.region_tree import _domain_rows, _neighbours, _own_rows, build_region_tree
 
     p = load_partition(packaged_partition_path())
     values = ValueLocator(p, warm_start=False)
@@ -183,7 +183,8 @@ def test_the_tree_lists_every_region_that_contains_a_point_of_its_leaf() -> None
         p.A, p.b, p.offsets, p.lower, p.upper, p.sequence.astype(np.int64), piece, values._P * h,
         values._P @ c + values._b, leaf_regions=1, max_depth=12)
     assert dims.size > 500 and leaf_ptr.size - 1 == dims.size + 1
-    domain = _domain_rows(MpcProblem(DrivelineParams(), design_config(horizon=2)), p, _neighbours(p))
+    own = _own_rows(p)
+    domain = _domain_rows(MpcProblem(DrivelineParams(), design_config(horizon=2)), p, own, _neighbours(p, own))
     assert all(D.shape[0] > 0 for D in domain)
     rng = np.random.default_rng(8)
     contained = 0

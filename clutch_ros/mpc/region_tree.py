@@ -320,10 +320,11 @@ def _build(p: Partition, problem: MpcProblem | None, leaf_regions: int,
         for r, a, e in zip(regions, starts.tolist(), ends):
             rpiece[r] = g
             rows[r] = np.hstack([A[a:e], b[a:e, None]])
-    across = _neighbours(p)
+    own = _own_rows(p)
+    across = _neighbours(p, own)
     # Halfspaces of each sequence's feasible set, in the physical parameter: a point outside one
     # lies in none of the sequence's regions, and the leaf's regions of that sequence are skipped.
-    domain = _domain_rows(problem, p, across) if problem is not None else [np.zeros((0, n + 1))] * nseq
+    domain = _domain_rows(problem, p, own, across) if problem is not None else [np.zeros((0, n + 1))] * nseq
     domain = [np.hstack([D[:, :n] / h, D[:, n:] + (D[:, :n] / h) @ c[:, None]]) for D in domain]
     domain_ptr = np.concatenate([[0], np.cumsum([D.shape[0] for D in domain])]).astype(np.int64)
     # Bounding boxes in the physical parameter, widened by the halfspace tolerance.
@@ -380,23 +381,28 @@ def _build(p: Partition, problem: MpcProblem | None, leaf_regions: int,
     return floats, ints, stats
 
 
-def _neighbours(p: Partition, decimals: int = 6) -> list[list[NDArray[np.int64]]]:
-    """For each region and each of its rows but the box's, the regions of its sequence across that row.
+def _own_rows(p: Partition) -> list[NDArray[np.float64]]:
+    """Each region's rows ``[a | b]`` but the faces of the box, in the normalised parameter."""
+    from .locate import _box_rows
+
+    out = []
+    for r in range(p.nregions):
+        A, b = p.region_rows(r)
+        keep = ~_box_rows(A, b)
+        out.append(np.hstack([A[keep], b[keep, None]]))
+    return out
+
+
+def _neighbours(p: Partition, own: list[NDArray[np.float64]], decimals: int = 6) -> list[list[NDArray[np.int64]]]:
+    """For each region and each of its rows ``own`` (:func:`_own_rows`), the regions of its sequence across that row.
 
     Two regions lie across one row from each other when one has the row's hyperplane with the
     opposite orientation (rows are of unit norm in the normalised parameter; compared after
     rounding to ``decimals``).
     """
-    from .locate import _box_rows
-
-    owner, seq, keys = [], [], []
-    for r in range(p.nregions):
-        A, b = p.region_rows(r)
-        keep = ~_box_rows(A, b)
-        owner.append(np.full(int(keep.sum()), r))
-        keys.append(np.hstack([A[keep], b[keep, None]]))
+    owner = [np.full(rows_r.shape[0], r) for r, rows_r in enumerate(own)]
     owner_all = np.concatenate(owner)
-    rows = np.vstack(keys)
+    rows = np.vstack(own)
     seq = p.sequence[owner_all].astype(float)[:, None]
     scale = 10.0 ** decimals
     own = np.hstack([seq, np.round(rows * scale)])
@@ -453,25 +459,22 @@ def _touching(owner, sorted_owner, lo, hi, lower, upper, tol, most):  # type: ig
     return flat[:m], counts
 
 
-def _domain_rows(problem: MpcProblem, p: Partition, across: list[list[NDArray[np.int64]]],
-                 decimals: int = 6) -> list[NDArray[np.float64]]:
+def _domain_rows(problem: MpcProblem, p: Partition, own: list[NDArray[np.float64]],
+                 across: list[list[NDArray[np.int64]]], decimals: int = 6) -> list[NDArray[np.float64]]:
     """Per sequence, halfspaces ``[a | b]`` (normalised parameter) that hold on its whole feasible set.
 
-    The candidates are the region rows with no region across them (the border of the regions'
-    union). One LP per distinct candidate, over the decision and the parameter, proves that the
-    program has no feasible point beyond it; a candidate that fails (a row inside the feasible set,
-    whose neighbour the partition lacks) is dropped.
+    The candidates are the region rows ``own`` (:func:`_own_rows`) with no region across them (the
+    border of the regions' union). One LP per distinct candidate, over the decision and the
+    parameter, proves that the program has no feasible point beyond it; a candidate that fails (a
+    row inside the feasible set, whose neighbour the partition lacks) is dropped.
     """
-    from .locate import _box_rows
     from .mpqp import _lp
 
     out = []
     for s, prog in enumerate(problem.sequences):
         rows = []
         for r in np.flatnonzero(p.sequence == s).tolist():
-            A, b = p.region_rows(r)
-            keep = ~_box_rows(A, b)
-            rows.extend(np.r_[a, beta] for a, beta, nb in zip(A[keep], b[keep], across[r]) if nb.size == 0)
+            rows.extend(row for row, nb in zip(own[r], across[r]) if nb.size == 0)
         if not rows:
             out.append(np.zeros((0, p.center.size + 1)))
             continue
