@@ -63,8 +63,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     save_partition(out, partition)
     h = partition.header
     locator_seconds = None
-    if partition.cost_quadratic is None and kernel.available():
-        # The controller's point-location arrays, kept in the cache directory for its first start.
+    if partition.cost_quadratic is None and kernel.available() and region_tree.cache_dir() is not None:
+        # The controller's point-location arrays, kept in the cache directory for its first start
+        # (without a cache directory they would die with this process).
         started = time.perf_counter()
         kernel.TreeLocator(partition, problem=MpcProblem(plant, config))
         locator_seconds = round(time.perf_counter() - started, 2)
@@ -83,5 +84,5 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"built in {summary['build_seconds']:.1f} s (load average {summary['load_average_at_start'][0]:.2f}); "
               f"wrote {out} ({summary['bytes'] / 1e6:.2f} MB)")
         if locator_seconds is not None:
-            print(f"point location built in {locator_seconds:.1f} s, kept in {summary['locator_cache'] or 'memory only'}")
+            print(f"point location built in {locator_seconds:.1f} s, kept in {summary['locator_cache']}")
     return 0
