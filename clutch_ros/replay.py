@@ -271,40 +271,10 @@ def _republish(args: argparse.Namespace) -> int:
         print(f"clutch_ros replay: {args.bag} is truncated ({reader.problem}); replaying what it holds",
               file=sys.stderr)
 
-    import signal
+    from .nodes.player import play
 
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
-    from rclpy.signals import SignalHandlerOptions
-
-    from .nodes.player import PlayerNode
-
-    def interrupt(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt
-
-    # SIGINT and SIGTERM end playback between two messages; the context stays valid until shutdown.
-    rclpy.init(args=[sys.argv[0]], signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGINT, interrupt)
-    signal.signal(signal.SIGTERM, interrupt)
-    node = None
-    try:
-        node = PlayerNode(reader, topics=sorted(selected & present), remap=remap, clock_hz=args.clock)
-        if args.wait_for_subscribers and not node.wait_for_subscribers(args.wait_for_subscribers, 10.0):
-            print("clutch_ros replay: not every topic has a subscriber after 10 s; playing anyway", file=sys.stderr)
-        while True:
-            node.play(rate=args.rate, timing=args.timing)
-            if not args.loop:
-                break
-        if not node.drain():
-            print("clutch_ros replay: not every subscriber acknowledged the last messages", file=sys.stderr)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            print(f"replay: {node.published} messages from {args.bag}", file=sys.stderr)
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return play(reader, str(args.bag), topics=sorted(selected & present), remap=remap, clock_hz=args.clock,
+                rate=args.rate, timing=args.timing, loop=args.loop, wait_for_subscribers=args.wait_for_subscribers)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

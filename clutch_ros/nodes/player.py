@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
+import signal
+import sys
 import time
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+import rclpy
 import yaml
 from rclpy.duration import Duration
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 
 from ..bag.convert import cdr_stamp_ns, stamped_types
@@ -116,3 +121,34 @@ class PlayerNode(Node):
         exits first takes the unacknowledged samples with it."""
         publishers = list(self.publishers_by_topic.values()) + ([self.clock_pub] if self.clock_pub else [])
         return all(pub.wait_for_all_acked(Duration(seconds=timeout)) for pub in publishers)
+
+
+def play(reader: BagReader, bag: str, *, topics: Sequence[str], remap: Mapping[str, str], clock_hz: float,
+         rate: float, timing: str, loop: bool, wait_for_subscribers: int) -> int:
+    """Republish ``topics`` of ``reader`` (the bag ``bag``) once, or again and again with ``loop``; exit status."""
+    def interrupt(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    # SIGINT and SIGTERM end playback between two messages; the context stays valid until shutdown.
+    rclpy.init(args=[sys.argv[0]], signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGINT, interrupt)
+    signal.signal(signal.SIGTERM, interrupt)
+    node = None
+    try:
+        node = PlayerNode(reader, topics=topics, remap=remap, clock_hz=clock_hz)
+        if wait_for_subscribers and not node.wait_for_subscribers(wait_for_subscribers, 10.0):
+            print("clutch_ros replay: not every topic has a subscriber after 10 s; playing anyway", file=sys.stderr)
+        while True:
+            node.play(rate=rate, timing=timing)
+            if not loop:
+                break
+        if not node.drain():
+            print("clutch_ros replay: not every subscriber acknowledged the last messages", file=sys.stderr)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            print(f"replay: {node.published} messages from {bag}", file=sys.stderr)
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
