@@ -33,6 +33,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
+from .polytope import OK, facet_extreme, region_facets
 from .problem import NTHETA, SequenceProgram
 
 __all__ = ["CriticalRegion", "explore_sequence", "chebyshev_ball"]
@@ -44,6 +45,7 @@ _FACET_MIN = 1e-7
 _STEP = 1e-5
 _JITTER = 1e-4
 _RETRIES = 2
+_INSIDE = 1e-7
 
 
 @dataclasses.dataclass(frozen=True)
@@ -54,7 +56,8 @@ class CriticalRegion:
     ``center`` and ``radius`` the Chebyshev ball; ``lower``/``upper`` the bounding box;
     ``points`` the centre and the relative Chebyshev centres of the facets (points of the closed region;
     ``points[1 + k]`` lies on row ``k``); ``crossable[k]`` whether row ``k`` borders another region
-    rather than the parameter box or the mode of step 0.
+    rather than the parameter box or the mode of step 0, and ``neighbours[k]`` the active set
+    last found across it (before a QP there: the region it was entered from, or None).
     """
 
     sequence: int
@@ -72,6 +75,7 @@ class CriticalRegion:
     upper: NDArray[np.float64]
     points: NDArray[np.float64]
     crossable: NDArray[np.bool_]
+    neighbours: list[tuple[int, ...] | None] = dataclasses.field(default_factory=list)
 
 
 def _lp(cost: NDArray[np.float64], A: NDArray[np.float64], upper: NDArray[np.float64],
@@ -136,6 +140,47 @@ def _bounding_box(A: NDArray[np.float64], b: NDArray[np.float64]) -> tuple[NDArr
     return lower, upper
 
 
+def _facets(A: NDArray[np.float64], b: NDArray[np.float64], start: NDArray[np.float64] | None
+            ) -> tuple[NDArray[np.float64], float, NDArray[np.float64], NDArray[np.float64], list[int],
+                       NDArray[np.float64]] | None:
+    """Chebyshev ball, bounding box, facet rows and points (centre, then each facet's centre) of ``A th <= b``.
+
+    None if the region is thinner than :data:`_RADIUS_MIN`. The compiled LPs
+    of :mod:`~clutch_ros.mpc.polytope` answer; if one of them fails, DAQP
+    solves the whole region again (:func:`_facets_daqp`).
+    """
+    status, center, radius, lower, upper, radii, points = region_facets(
+        A, b, np.zeros(A.shape[1]) if start is None else start)
+    if status != OK:
+        return _facets_daqp(A, b)
+    if radius < _RADIUS_MIN:
+        return None
+    keep = np.flatnonzero(radii > _FACET_MIN).tolist()
+    return center, float(radius), lower, upper, keep, np.vstack([center[None, :], points[keep]])
+
+
+def _facets_daqp(A: NDArray[np.float64], b: NDArray[np.float64]
+                 ) -> tuple[NDArray[np.float64], float, NDArray[np.float64], NDArray[np.float64], list[int],
+                            NDArray[np.float64]] | None:
+    """:func:`_facets` with one DAQP call per LP: the ball, 14 box ends, one relative ball per row the box cannot rule out."""
+    center, radius = chebyshev_ball(A, b)
+    if radius < _RADIUS_MIN:
+        return None
+    lower, upper = _bounding_box(A, b)
+    box_c, box_h = 0.5 * (lower + upper), 0.5 * (upper - lower)
+    reach = A @ box_c + np.abs(A) @ box_h
+    keep, facet_points = [], [center]
+    for j in range(A.shape[0]):
+        if reach[j] < b[j] - 1e-9:
+            continue
+        fc, fr = chebyshev_ball(A, b, on_row=j)
+        if fr <= _FACET_MIN:
+            continue
+        keep.append(j)
+        facet_points.append(fc)
+    return center, radius, lower, upper, keep, np.array(facet_points)
+
+
 class _SequenceExplorer:
     """Critical regions of one :class:`SequenceProgram` over the box ``[-1, 1]^d``."""
 
@@ -155,6 +200,7 @@ class _SequenceExplorer:
         self.fixed_b = np.concatenate([box_b, prog.t / Tn])
         self.lower = np.full(prog.G.shape[0], -_INF)
         self.seen: set[tuple[int, ...]] = set()
+        self.built: dict[tuple[int, ...], CriticalRegion] = {}
         self.rng = np.random.default_rng(index)
         self.regions: list[CriticalRegion] = []
 
@@ -162,14 +208,24 @@ class _SequenceExplorer:
         return bool(np.all(np.abs(th) <= 1.0) and self.prog.admits(th))
 
     def active_set(self, th: NDArray[np.float64]) -> tuple[int, ...] | None:
+        """The optimal active set at ``th`` (DAQP, from a cold start).
+
+        A start from a neighbour's active set is faster per call but can end on
+        another optimal active set of a degenerate point, whose region then
+        duplicates one already built.
+        """
         p = self.prog
         x, _, flag, info = self._qp(p.H, p.f + p.F @ th, p.G, p.w + p.S @ th, self.lower)
         if flag < 1:
             return None
-        return tuple(int(i) for i in np.flatnonzero(info["lam"] > _LAMBDA_TOL))
+        return tuple(np.flatnonzero(info["lam"] > _LAMBDA_TOL).tolist())
 
-    def region(self, active: tuple[int, ...]) -> tuple[CriticalRegion | None, list[NDArray[np.float64]]]:
-        """Build the region of ``active``; also return points just across its crossable facets."""
+    def region(self, active: tuple[int, ...], start: NDArray[np.float64] | None = None,
+               source: tuple[CriticalRegion, int] | None = None) -> tuple[CriticalRegion | None, list[_Step]]:
+        """Build the region of ``active`` (``start``: a point near it, reached across facet ``k`` of ``region`` in ``source``).
+
+        Also return the points just across its crossable facets (:class:`_Step`).
+        """
         p = self.prog
         Hinv = self.Hinv
         act = list(active)
@@ -212,26 +268,19 @@ class _SequenceExplorer:
         n_cross = A.shape[0]
         A = np.vstack([A, self.fixed_A])
         b = np.concatenate([b, self.fixed_b])
-        center, radius = chebyshev_ball(A, b)
-        if radius < _RADIUS_MIN:
+        facets = _facets(A, b, start)
+        if facets is None:
             return None, []
-        # Facets: one relative Chebyshev LP per row; rows without a facet are redundant.
-        # The (exact) bounding box proves most redundant rows without an LP.
-        lower, upper = _bounding_box(A, b)
-        box_c, box_h = 0.5 * (lower + upper), 0.5 * (upper - lower)
-        reach = A @ box_c + np.abs(A) @ box_h
-        keep, steps, facet_points, crossable = [], [], [center], []
-        for j in range(A.shape[0]):
-            if reach[j] < b[j] - 1e-9:
-                continue
-            fc, fr = chebyshev_ball(A, b, on_row=j)
-            if fr <= _FACET_MIN:
-                continue
-            keep.append(j)
-            facet_points.append(fc)
-            crossable.append(j < n_cross)
-            if j < n_cross:
-                steps.append(fc + _STEP * A[j])
+        center, radius, lower, upper, keep, facet_points = facets
+        crossable = [j < n_cross for j in keep]
+        neighbours: list[tuple[int, ...] | None] = [None] * len(keep)
+        if source is not None:
+            # The facet it was entered through leads back.
+            back = source[0].A[source[1]], source[0].b[source[1]]
+            for i, j in enumerate(keep):
+                if j < n_cross and abs(b[j] + back[1]) < 1e-6 and np.max(np.abs(A[j] + back[0])) < 1e-6:
+                    neighbours[i] = source[0].active
+        points = [(facet_points[1 + i] + _STEP * A[j], i) for i, j in enumerate(keep) if j < n_cross]
         A, b = A[keep], b[keep]
         Cq, cq = p.cost_quadratic, p.cost_linear
         # V(z, th) with z = Z th + z0: quadratic in th.
@@ -240,11 +289,12 @@ class _SequenceExplorer:
         Cth = W.T @ Cq @ W
         cth = W.T @ (Cq @ w0 + cq)
         c0 = float(0.5 * w0 @ Cq @ w0 + cq @ w0 + p.cost_constant)
-        return CriticalRegion(sequence=self.index, active=active, A=A, b=b, Z=Z, z0=z0, Cq=Cth, c=cth, c0=c0,
-                              center=center, radius=radius, lower=lower, upper=upper,
-                              points=np.array(facet_points), crossable=np.array(crossable, dtype=bool)), steps
+        region = CriticalRegion(sequence=self.index, active=active, A=A, b=b, Z=Z, z0=z0, Cq=Cth, c=cth, c0=c0,
+                                center=center, radius=radius, lower=lower, upper=upper, points=facet_points,
+                                crossable=np.array(crossable, dtype=bool), neighbours=neighbours)
+        return region, [_Step(point, i, region) for point, i in points]
 
-    def probe(self, region: CriticalRegion, rng: np.random.Generator, per_facet: int) -> list[NDArray[np.float64]]:
+    def probe(self, region: CriticalRegion, rng: np.random.Generator, per_facet: int) -> list[_Step]:
         """Points just across each crossable facet, near extreme points of the facet.
 
         A facet can border several regions; stepping across its centre finds
@@ -257,42 +307,72 @@ class _SequenceExplorer:
             for _ in range(per_facet):
                 d = rng.normal(size=a.shape[0])
                 d -= (d @ a) * a
-                x = _lp(-d, region.A, region.b, (a, beta))
+                x, ok = facet_extreme(region.A, region.b, k, fc, d)
+                if not ok:
+                    x = _lp(-d, region.A, region.b, (a, beta))
                 if x is not None:
-                    seeds.append(x + 0.25 * (fc - x) + _STEP * a)
+                    seeds.append(_Step(x + 0.25 * (fc - x) + _STEP * a, k, region))
         return seeds
 
-    def explore(self, seeds: list[NDArray[np.float64]], tick: Callable[[int], None] | None = None) -> int:
-        """Explore from ``seeds``; return the number of new regions.
+    def known(self, step: _Step) -> bool:
+        """Whether the point of ``step`` lies well inside the region last found across its facet, if that is built.
+
+        There the optimal active set is that region's own, so no QP is needed
+        to tell that the point leads nowhere new.
+        """
+        hint = step.region.neighbours[step.facet] if step.region is not None else None
+        region = self.built.get(hint) if hint is not None else None
+        return region is not None and float(np.max(region.A @ step.point - region.b)) < -_INSIDE
+
+    def explore(self, seeds: list[NDArray[np.float64]] | list[_Step], tick: Callable[[int], None] | None = None) -> int:
+        """Explore from ``seeds`` (points, or steps across facets); return the number of new regions.
 
         A point whose optimal active set gives no full-dimensional region (it sits
         on a lower-dimensional, degenerate piece) is retried from a few nearby points.
         """
-        stack: list[tuple[NDArray[np.float64], int]] = [(th, _RETRIES) for th in seeds]
+        stack = [seed if isinstance(seed, _Step) else _Step(seed) for seed in seeds]
         found = 0
         while stack:
-            th, tries = stack.pop()
-            if not self.admits(th):
+            step = stack.pop()
+            th = step.point
+            if self.known(step) or not self.admits(th):
                 continue
             active = self.active_set(th)
-            if active is None or active in self.seen:
+            if active is None:
                 continue
-            region, steps = self.region(active)
+            if step.region is not None and active in self.built:
+                step.region.neighbours[step.facet] = active
+            if active in self.seen:
+                continue
+            region, steps = self.region(active, th, None if step.region is None else (step.region, step.facet))
             if region is None:
-                if tries > 0:
+                if step.tries > 0:
                     for _ in range(3):
                         d = self.rng.normal(size=th.shape[0])
-                        stack.append((th + _JITTER * d / np.linalg.norm(d), tries - 1))
+                        stack.append(_Step(th + _JITTER * d / np.linalg.norm(d), tries=step.tries - 1))
                 else:
                     self.seen.add(active)
                 continue
             self.seen.add(active)
+            self.built[active] = region
             self.regions.append(region)
+            if step.region is not None:
+                step.region.neighbours[step.facet] = active
             found += 1
             if tick is not None:
                 tick(1)
-            stack.extend((p, _RETRIES) for p in steps)
+            stack.extend(steps)
         return found
+
+
+@dataclasses.dataclass
+class _Step:
+    """A point to solve at, just across facet ``facet`` of ``region`` (None for a free point)."""
+
+    point: NDArray[np.float64]
+    facet: int = -1
+    region: CriticalRegion | None = None
+    tries: int = _RETRIES
 
 
 def explore_sequence(prog: SequenceProgram, index: int, *, samples: int = 20000, rounds: int = 40,
