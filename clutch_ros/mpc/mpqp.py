@@ -46,6 +46,7 @@ _STEP = 1e-5
 _JITTER = 1e-4
 _RETRIES = 2
 _INSIDE = 1e-7
+_FACE_REGIONS = 8
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,7 +58,8 @@ class CriticalRegion:
     ``points`` the centre and the relative Chebyshev centres of the facets (points of the closed region;
     ``points[1 + k]`` lies on row ``k``); ``crossable[k]`` whether row ``k`` borders another region
     rather than the parameter box or the mode of step 0, and ``neighbours[k]`` the active set
-    last found across it (before a QP there: the region it was entered from, or None).
+    last found across it (before a QP there: the region it was entered from, or None);
+    ``faces[k]`` and ``backs[k]`` its hyperplane, and the reversed one, rounded to 1e-6 as keys.
     """
 
     sequence: int
@@ -76,6 +78,8 @@ class CriticalRegion:
     points: NDArray[np.float64]
     crossable: NDArray[np.bool_]
     neighbours: list[tuple[int, ...] | None] = dataclasses.field(default_factory=list)
+    faces: list[bytes] = dataclasses.field(default_factory=list)
+    backs: list[bytes] = dataclasses.field(default_factory=list)
 
 
 def _lp(cost: NDArray[np.float64], A: NDArray[np.float64], upper: NDArray[np.float64],
@@ -191,6 +195,7 @@ class _SequenceExplorer:
         self.prog = prog
         self.index = index
         self.Hinv = np.linalg.inv(prog.H)
+        self.grad = np.hstack([prog.F, prog.f[:, None]])  # the QP's linear term f + F th, columns [th | 1]
         self.G = prog.G
         d = NTHETA
         box_A = np.vstack([np.eye(d), -np.eye(d)])
@@ -198,14 +203,18 @@ class _SequenceExplorer:
         Tn = np.linalg.norm(prog.T, axis=1)
         self.fixed_A = np.vstack([box_A, prog.T / Tn[:, None]])
         self.fixed_b = np.concatenate([box_b, prog.t / Tn])
+        self.bounds_A = np.vstack([box_A, prog.T])
+        self.bounds_b = np.concatenate([box_b, prog.t])
         self.lower = np.full(prog.G.shape[0], -_INF)
         self.seen: set[tuple[int, ...]] = set()
         self.built: dict[tuple[int, ...], CriticalRegion] = {}
+        self.faces: dict[bytes, list[CriticalRegion]] = {}  # built regions by the hyperplane of each crossable facet
         self.rng = np.random.default_rng(index)
         self.regions: list[CriticalRegion] = []
 
     def admits(self, th: NDArray[np.float64]) -> bool:
-        return bool(np.all(np.abs(th) <= 1.0) and self.prog.admits(th))
+        """Whether ``th`` is in the box and in the mode of step 0 of the sequence."""
+        return bool(np.all(self.bounds_A @ th <= self.bounds_b))
 
     def active_set(self, th: NDArray[np.float64]) -> tuple[int, ...] | None:
         """The optimal active set at ``th`` (DAQP, from a cold start).
@@ -229,15 +238,17 @@ class _SequenceExplorer:
         p = self.prog
         Hinv = self.Hinv
         act = list(active)
-        inact = np.setdiff1d(np.arange(p.G.shape[0]), act)
+        free = np.ones(p.G.shape[0], dtype=bool)
+        free[act] = False
+        inact = np.flatnonzero(free)
         d = NTHETA
         # Null-space solution of the KKT system, affine in th: columns [th | 1].
-        grad = np.hstack([p.F, p.f[:, None]])              # f + F th
+        grad = self.grad
         if act:
             GA = p.G[act]
             Q, R = np.linalg.qr(GA.T, mode="complete")
             k = len(act)
-            if abs(np.linalg.det(R[:k, :k])) < 1e-300 or np.min(np.abs(np.diag(R[:k, :k]))) < 1e-10:
+            if np.min(np.abs(np.diag(R[:k, :k]))) < 1e-10:
                 return None, []
             Q1, Q2 = Q[:, :k], Q[:, k:]
             rhs = np.hstack([p.S[act], p.w[act][:, None]])  # G_A z = w_A + S_A th
@@ -272,16 +283,19 @@ class _SequenceExplorer:
         if facets is None:
             return None, []
         center, radius, lower, upper, keep, facet_points = facets
-        crossable = [j < n_cross for j in keep]
+        crossable = np.array([j < n_cross for j in keep], dtype=bool)
+        A, b = A[keep], b[keep]
+        # Each facet's hyperplane rounded to 1e-6, and reversed: the key of the regions across it.
+        rounded = np.rint(np.column_stack([A, b]) * 1e6).astype(np.int64)
+        faces = [rounded[i].tobytes() if crossable[i] else b"" for i in range(len(keep))]
+        backs = [(-rounded[i]).tobytes() if crossable[i] else b"" for i in range(len(keep))]
         neighbours: list[tuple[int, ...] | None] = [None] * len(keep)
         if source is not None:
             # The facet it was entered through leads back.
-            back = source[0].A[source[1]], source[0].b[source[1]]
-            for i, j in enumerate(keep):
-                if j < n_cross and abs(b[j] + back[1]) < 1e-6 and np.max(np.abs(A[j] + back[0])) < 1e-6:
+            for i in np.flatnonzero(crossable).tolist():
+                if backs[i] == source[0].faces[source[1]]:
                     neighbours[i] = source[0].active
-        points = [(facet_points[1 + i] + _STEP * A[j], i) for i, j in enumerate(keep) if j < n_cross]
-        A, b = A[keep], b[keep]
+        points = [(facet_points[1 + i] + _STEP * A[i], i) for i in np.flatnonzero(crossable).tolist()]
         Cq, cq = p.cost_quadratic, p.cost_linear
         # V(z, th) with z = Z th + z0: quadratic in th.
         W = np.vstack([Z, np.eye(d)])
@@ -291,7 +305,7 @@ class _SequenceExplorer:
         c0 = float(0.5 * w0 @ Cq @ w0 + cq @ w0 + p.cost_constant)
         region = CriticalRegion(sequence=self.index, active=active, A=A, b=b, Z=Z, z0=z0, Cq=Cth, c=cth, c0=c0,
                                 center=center, radius=radius, lower=lower, upper=upper, points=facet_points,
-                                crossable=np.array(crossable, dtype=bool), neighbours=neighbours)
+                                crossable=crossable, neighbours=neighbours, faces=faces, backs=backs)
         return region, [_Step(point, i, region) for point, i in points]
 
     def probe(self, region: CriticalRegion, rng: np.random.Generator, per_facet: int) -> list[_Step]:
@@ -315,14 +329,28 @@ class _SequenceExplorer:
         return seeds
 
     def known(self, step: _Step) -> bool:
-        """Whether the point of ``step`` lies well inside the region last found across its facet, if that is built.
+        """Whether the point of ``step`` lies well inside a region already built across its facet.
 
-        There the optimal active set is that region's own, so no QP is needed
-        to tell that the point leads nowhere new.
+        The candidates are the region last found across the facet and the
+        regions with the same hyperplane, reversed, among their facets. Inside
+        one of them the optimal active set is that region's own, so no QP is
+        needed to tell that the point leads nowhere new.
         """
-        hint = step.region.neighbours[step.facet] if step.region is not None else None
+        if step.region is None:
+            return False
+        th = step.point
+        hint = step.region.neighbours[step.facet]
         region = self.built.get(hint) if hint is not None else None
-        return region is not None and float(np.max(region.A @ step.point - region.b)) < -_INSIDE
+        if region is not None and float(np.max(region.A @ th - region.b)) < -_INSIDE:
+            return True
+        others = self.faces.get(step.region.backs[step.facet], ())
+        if len(others) > _FACE_REGIONS:
+            return False  # a hyperplane that many regions share, such as a bound: searching costs more than the QP
+        for other in others:
+            if other is not region and float(np.max(other.A @ th - other.b)) < -_INSIDE:
+                step.region.neighbours[step.facet] = other.active
+                return True
+        return False
 
     def explore(self, seeds: list[NDArray[np.float64]] | list[_Step], tick: Callable[[int], None] | None = None) -> int:
         """Explore from ``seeds`` (points, or steps across facets); return the number of new regions.
@@ -355,6 +383,8 @@ class _SequenceExplorer:
                 continue
             self.seen.add(active)
             self.built[active] = region
+            for k in np.flatnonzero(region.crossable).tolist():
+                self.faces.setdefault(region.faces[k], []).append(region)
             self.regions.append(region)
             if step.region is not None:
                 step.region.neighbours[step.facet] = active
