@@ -16,7 +16,7 @@ from ..params import DrivelineParams
 from .locate import SearchTree, build_search_tree
 from .mpqp import CriticalRegion, explore_sequence
 from .partition import SOLVER_VERSION, Partition
-from .problem import PARAMETER_NAMES, EmpcConfig, MpcProblem, SequenceProgram
+from .problem import NU, PARAMETER_NAMES, EmpcConfig, MpcProblem, SequenceProgram
 
 __all__ = ["build_partition", "assemble_partition"]
 
@@ -56,7 +56,7 @@ def build_partition(plant: DrivelineParams, config: EmpcConfig, *, progress: boo
 
         if jobs <= 1:
             for index, prog in enumerate(problem.sequences):
-                finished(index, *_explore(prog, index, samples, rounds, seed, bar_reg.update))
+                finished(index, *_explore(prog, index, samples, rounds, seed, problem.quadratic, bar_reg.update))
         else:
             _explore_in_parallel(problem, jobs, samples, rounds, seed, bar_reg, finished)
     regions = [r for part in found for r in part]
@@ -87,12 +87,24 @@ def build_partition(plant: DrivelineParams, config: EmpcConfig, *, progress: boo
     return assemble_partition(problem, regions, tree, header)
 
 
-def _explore(prog: SequenceProgram, index: int, samples: int, rounds: int, seed: int,
+def _explore(prog: SequenceProgram, index: int, samples: int, rounds: int, seed: int, quadratic: bool,
              tick: Callable[[int], object] | None) -> tuple[list[CriticalRegion], dict[str, float], float]:
     t0 = time.perf_counter()
     completion: dict[str, float] = {}
     regions = explore_sequence(prog, index, samples=samples, rounds=rounds, seed=seed, tick=tick, report=completion)
-    return regions, completion, time.perf_counter() - t0
+    return [_kept(r, quadratic) for r in regions], completion, time.perf_counter() - t0
+
+
+def _kept(region: CriticalRegion, quadratic: bool) -> CriticalRegion:
+    """What the partition keeps of ``region`` (:func:`assemble_partition`), so that a worker sends back less.
+
+    The first move of the optimiser; the value's quadratic term and the facet
+    points only for the quadratic cost, which needs them.
+    """
+    return dataclasses.replace(region, Z=region.Z[:NU].copy(), z0=region.z0[:NU].copy(),
+                               Cq=region.Cq if quadratic else np.zeros((0, 0)),
+                               points=region.points if quadratic else region.points[:1].copy(),
+                               neighbours=[], faces=[], backs=[])
 
 
 _counter: Any = None
@@ -108,9 +120,9 @@ def _worker(counter: Any) -> None:
     _counter = counter
 
 
-def _explore_counted(prog: SequenceProgram, index: int, samples: int, rounds: int,
-                     seed: int) -> tuple[list[CriticalRegion], dict[str, float], float]:
-    return _explore(prog, index, samples, rounds, seed, _tick)
+def _explore_counted(prog: SequenceProgram, index: int, samples: int, rounds: int, seed: int,
+                     quadratic: bool) -> tuple[list[CriticalRegion], dict[str, float], float]:
+    return _explore(prog, index, samples, rounds, seed, quadratic, _tick)
 
 
 def _explore_in_parallel(problem: MpcProblem, jobs: int, samples: int, rounds: int, seed: int, bar: Any,
@@ -124,7 +136,8 @@ def _explore_in_parallel(problem: MpcProblem, jobs: int, samples: int, rounds: i
     # The longest first: more steps in slip keep more constraints apart, and more regions.
     order = sorted(range(len(problem.sequences)), key=lambda k: -sum(m == 0 for m in problem.sequences[k].modes))
     with context.Pool(jobs, initializer=_worker, initargs=(counter,)) as pool:
-        pending = {k: pool.apply_async(_explore_counted, (problem.sequences[k], k, samples, rounds, seed)) for k in order}
+        pending = {k: pool.apply_async(_explore_counted, (problem.sequences[k], k, samples, rounds, seed,
+                                                            problem.quadratic)) for k in order}
         shown = 0
         while pending:
             time.sleep(0.2)
@@ -142,7 +155,7 @@ def assemble_partition(problem: MpcProblem, regions: list[CriticalRegion], tree:
         raise ValueError("no critical region was found; the parameter box admits no feasible point")
     sizes = np.array([r.A.shape[0] for r in regions], dtype=np.int64)
     offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-    law = np.stack([np.hstack([r.Z[:2], r.z0[:2, None]]) for r in regions])
+    law = np.stack([np.hstack([r.Z[:NU], r.z0[:NU, None]]) for r in regions])
     quadratic = problem.quadratic
     partition = Partition(
         center=problem.center.copy(),
