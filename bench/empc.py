@@ -150,13 +150,7 @@ def bench_horizon(horizon: int, partition_file: str | None, points_count: int, c
     highs_traj = timed(OnlineSolver(problem, backend="highs").solve, traj)
     result: dict[str, object] = {
         "horizon": horizon,
-        "build": {
-            "finished": True,
-            "seconds": h["build_seconds"], "regions": h["regions"], "distinct_first_move_laws": h["distinct_laws"],
-            "mode_sequences": h["mode_sequences"], "halfspaces": h["halfspaces"],
-            "load_average_at_build_start": h["build_load_average"], "built_in_this_run": built_here,
-            "built_at_unix": h["built_at_unix"], "sequences": h["sequences"],
-        },
+        "build": build_figures(h, built_here),
         "value_pieces": cold.npieces,
         "tree": {"nodes": tree.nodes, "leaves": tree.leaves, "build_seconds": round(tree_seconds, 2),
                  "regions_per_leaf_median": float(np.median(tree.leaf_regions)),
@@ -192,6 +186,22 @@ def bench_horizon(horizon: int, partition_file: str | None, points_count: int, c
     return result
 
 
+def build_figures(h: dict, built_here: bool) -> dict[str, object]:
+    """The build's figures from a partition header."""
+    return {"finished": True,
+            "seconds": h["build_seconds"], "regions": h["regions"], "distinct_first_move_laws": h["distinct_laws"],
+            "mode_sequences": h["mode_sequences"], "halfspaces": h["halfspaces"],
+            "load_average_at_build_start": h["build_load_average"], "workers": h.get("build_jobs"),
+            "built_in_this_run": built_here, "built_at_unix": h["built_at_unix"], "sequences": h["sequences"]}
+
+
+def finished_build(horizon: int, partition_file: str) -> dict[str, object]:
+    """Figures of a build that finished outside this run, from its partition file (checked against the problem)."""
+    identity = MpcProblem(DrivelineParams(), design_config(horizon=horizon)).identity(SOLVER_VERSION)
+    partition = load_partition(partition_file, expected_digest=str(identity["digest"]), expected_header=identity)
+    return {"horizon": horizon, "build": {**build_figures(partition.header, False), "file": partition_file}}
+
+
 def unfinished_build(horizon: int, log_file: str) -> dict[str, object]:
     """Figures of a build still running (or stopped): its completed sequences and last region count.
 
@@ -219,6 +229,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="use a partition built earlier for horizon N")
     parser.add_argument("--unfinished", action="append", default=[], metavar="N=LOG",
                         help="report the progress of a build of horizon N that has not finished, from its log")
+    parser.add_argument("--build-only", action="append", default=[], metavar="N=FILE",
+                        help="report the build of horizon N from its partition file, without timing lookups")
     parser.add_argument("--points", type=int, default=1000, help="box points, and as many launch samples")
     parser.add_argument("--cvxpy-points", type=int, default=200)
     parser.add_argument("--seed", type=int, default=7)
@@ -245,6 +257,9 @@ def main(argv: list[str] | None = None) -> int:
         entry = bench_horizon(n, files.get(n), args.points, args.cvxpy_points, args.seed, save_dir)
         report["horizons"].append(entry)  # type: ignore[union-attr]
         print(json.dumps(entry, indent=2), file=sys.stderr, flush=True)
+    for item in args.build_only:
+        n, _, path = item.partition("=")
+        report["horizons"].append(finished_build(int(n), path))  # type: ignore[union-attr]
     for item in args.unfinished:
         n, _, log = item.partition("=")
         report["horizons"].append(unfinished_build(int(n), log))  # type: ignore[union-attr]

@@ -38,11 +38,6 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-try:
-    import numba
-except ImportError:  # pragma: no cover - numba is a pinned dependency
-    numba = None
-
 from .polytope import OK, facet_extreme, region_facets
 from .problem import NTHETA, SequenceProgram
 
@@ -246,11 +241,47 @@ class _SequenceExplorer:
         Also return the points just across its crossable facets (:class:`_Step`).
         """
         p = self.prog
-        status, Z, z0, A, b, n_cross = _critical_region(p.G, p.S, p.w, p.H, self.Hinv, self.grad,
-                                                        np.array(active, dtype=np.int64))
-        if status != OK:
-            return None, []
+        Hinv = self.Hinv
+        act = list(active)
+        free = np.ones(p.G.shape[0], dtype=bool)
+        free[act] = False
+        inact = np.flatnonzero(free)
         d = NTHETA
+        # Null-space solution of the KKT system, affine in th: columns [th | 1].
+        grad = self.grad
+        if act:
+            GA = p.G[act]
+            Q, R = np.linalg.qr(GA.T, mode="complete")
+            k = len(act)
+            if np.min(np.abs(np.diag(R[:k, :k]))) < 1e-10:
+                return None, []
+            Q1, Q2 = Q[:, :k], Q[:, k:]
+            rhs = np.hstack([p.S[act], p.w[act][:, None]])  # G_A z = w_A + S_A th
+            zp = Q1 @ np.linalg.solve(R[:k, :k].T, rhs)
+            if Q2.shape[1]:
+                Hr = Q2.T @ p.H @ Q2
+                y = -np.linalg.solve(Hr, Q2.T @ (p.H @ zp + grad))
+                zt = zp + Q2 @ y
+            else:
+                zt = zp
+            lam = -np.linalg.solve(R[:k, :k], Q1.T @ (p.H @ zt + grad))
+            L, l0 = lam[:, :d], lam[:, d]
+        else:
+            zt = -Hinv @ grad
+            L, l0 = np.zeros((0, d)), np.zeros(0)
+        Z, z0 = zt[:, :d], zt[:, d]
+        # Region rows: -L th <= l0 ; (G_I Z - S_I) th <= w_I - G_I z0
+        A_dual, b_dual = -L, l0
+        A_primal = p.G[inact] @ Z - p.S[inact]
+        b_primal = p.w[inact] - p.G[inact] @ z0
+        A = np.vstack([A_dual, A_primal])
+        b = np.concatenate([b_dual, b_primal])
+        norms = np.linalg.norm(A, axis=1)
+        trivial = norms < 1e-10
+        if np.any(trivial & (b < -1e-9)):
+            return None, []
+        A, b = A[~trivial] / norms[~trivial, None], b[~trivial] / norms[~trivial]
+        n_cross = A.shape[0]
         A = np.vstack([A, self.fixed_A])
         b = np.concatenate([b, self.fixed_b])
         facets = _facets(A, b, start)
@@ -379,107 +410,6 @@ class _Step:
     tries: int = _RETRIES
 
 
-def _householder(M):  # type: ignore[no-untyped-def]
-    """Complete QR factorisation ``M = Q R`` by Householder reflections (``Q`` square)."""
-    r, c = M.shape
-    R = M.copy()
-    Q = np.eye(r)
-    for j in range(min(r - 1, c)):
-        v = R[j:, j].copy()
-        norm = np.sqrt(v @ v)
-        if norm == 0.0:
-            continue
-        v[0] += norm if v[0] >= 0.0 else -norm
-        scale = 2.0 / (v @ v)
-        for q in range(c):
-            f = 0.0
-            for i in range(r - j):
-                f += v[i] * R[j + i, q]
-            f *= scale
-            for i in range(r - j):
-                R[j + i, q] -= f * v[i]
-        for q in range(r):
-            f = 0.0
-            for i in range(r - j):
-                f += Q[q, j + i] * v[i]
-            f *= scale
-            for i in range(r - j):
-                Q[q, j + i] -= f * v[i]
-    return Q, R
-
-
-def _critical_region(G, S, w, H, Hinv, grad, active):  # type: ignore[no-untyped-def]
-    """Affine optimiser ``Z th + z0`` and the rows ``A th <= b`` of the critical region of ``active``.
-
-    The KKT system is solved by the null-space method, affine in ``th``
-    (``grad`` holds the columns ``[F | f]`` of the QP's linear term). The rows
-    are the multipliers' signs, then the inactive constraints, each of unit
-    norm, then nothing else: ``n_cross`` is their number. ``status`` is
-    :data:`~clutch_ros.mpc.polytope.OK`, or 0 if the active rows are dependent
-    or a row without ``th`` is violated.
-    """
-    nz, m = H.shape[0], G.shape[0]
-    d = grad.shape[1] - 1
-    k = active.shape[0]
-    inactive = np.ones(m, dtype=np.bool_)
-    for i in active:
-        inactive[i] = False
-    if k > nz:
-        return 0, np.zeros((nz, d)), np.zeros(nz), np.zeros((0, d)), np.zeros(0), 0
-    if k == 0:
-        zt = -Hinv @ grad
-        lam = np.zeros((0, d + 1))
-    else:
-        GA = np.empty((k, nz))
-        rhs = np.empty((k, d + 1))   # G_A z = w_A + S_A th
-        for i in range(k):
-            GA[i] = G[active[i]]
-            rhs[i, :d] = S[active[i]]
-            rhs[i, d] = w[active[i]]
-        Q, R = _householder(np.ascontiguousarray(GA.T))
-        R1 = np.ascontiguousarray(R[:k, :k])
-        for i in range(k):
-            if abs(R1[i, i]) < 1e-10:
-                return 0, np.zeros((nz, d)), np.zeros(nz), np.zeros((0, d)), np.zeros(0), 0
-        Q1 = np.ascontiguousarray(Q[:, :k])
-        zt = Q1 @ np.linalg.solve(np.ascontiguousarray(R1.T), rhs)
-        if k < nz:
-            Q2 = np.ascontiguousarray(Q[:, k:])
-            Hr = Q2.T @ H @ Q2
-            zt = zt - Q2 @ np.linalg.solve(Hr, Q2.T @ (H @ zt + grad))
-        lam = -np.linalg.solve(R1, Q1.T @ (H @ zt + grad))
-    Z = np.ascontiguousarray(zt[:, :d])
-    z0 = zt[:, d].copy()
-    rows = np.empty((k + m, d))
-    rhs_rows = np.empty(k + m)
-    n = 0
-    for i in range(k + m):
-        if i < k:
-            # -lambda_i(th) <= 0
-            row = -lam[i, :d]
-            beta = lam[i, d]
-            scale = abs(beta)
-        else:
-            c = i - k
-            if not inactive[c]:
-                continue
-            # G_c (Z th + z0) <= w_c + S_c th
-            row = G[c] @ Z - S[c]
-            reach = G[c] @ z0
-            beta = w[c] - reach
-            scale = abs(w[c]) + abs(reach)
-        norm = np.sqrt(row @ row)
-        if norm < 1e-10:
-            # A row without th must hold, up to the rounding of its terms.
-            if beta < -1e-9 * max(1.0, scale):
-                return 0, Z, z0, rows[:0], rhs_rows[:0], 0
-            continue
-        rows[n] = row / norm
-        rhs_rows[n] = beta / norm
-        n += 1
-    return OK, Z, z0, rows[:n].copy(), rhs_rows[:n].copy(), n
-
-
 def explore_sequence(prog: SequenceProgram, index: int, *, samples: int = 20000, rounds: int = 40,
                      per_facet: int = 1, seed: int = 0, tick: Callable[[int], None] | None = None,
                      report: dict[str, float] | None = None) -> list[CriticalRegion]:
@@ -518,8 +448,3 @@ def explore_sequence(prog: SequenceProgram, index: int, *, samples: int = 20000,
         report["rounds"] = used
         report["uncovered_share_of_last_round"] = round(uncovered, 6)
     return ex.regions
-
-
-if numba is not None:
-    _householder = numba.njit(cache=True)(_householder)
-    _critical_region = numba.njit(cache=True)(_critical_region)
