@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 
 SHM = Path("/dev/shm")
+_SHM_PATTERNS = ("fastrtps_*", "sem.fastrtps_*")  # Fast DDS segments and port semaphores
 
 
 def _shm_in_use() -> set[str]:
@@ -44,7 +45,7 @@ def ros_isolation() -> Iterator[None]:
                                             "RMW_IMPLEMENTATION", "CLUTCH_ROS_CACHE_DIR")}
     os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_LOG_DIR=log_dir,
                       RMW_IMPLEMENTATION="rmw_fastrtps_cpp", CLUTCH_ROS_CACHE_DIR=cache_dir)
-    before = {p.name for p in SHM.glob("fastrtps_*")} if SHM.exists() else set()
+    before = {p.name for pattern in _SHM_PATTERNS for p in SHM.glob(pattern)} if SHM.exists() else set()
     yield
     shutil.rmtree(cache_dir, ignore_errors=True)
     for key, value in saved.items():
@@ -54,7 +55,7 @@ def ros_isolation() -> Iterator[None]:
             os.environ[key] = value
     if SHM.exists():
         in_use = _shm_in_use()
-        for path in SHM.glob("fastrtps_*"):
+        for path in (p for pattern in _SHM_PATTERNS for p in SHM.glob(pattern)):
             if path.name not in before and path.name not in in_use:
                 path.unlink(missing_ok=True)
 
