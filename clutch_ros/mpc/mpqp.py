@@ -346,13 +346,13 @@ class _SequenceExplorer:
         th = step.point
         hint = step.region.neighbours[step.facet]
         region = self.built.get(hint) if hint is not None else None
-        if region is not None and float(np.max(region.A @ th - region.b)) < -_INSIDE:
+        if region is not None and _holds(region, th):
             return True
         others = self.faces.get(step.region.backs[step.facet], ())
         if len(others) > _FACE_REGIONS:
             return False  # a hyperplane that many regions share, such as a bound: searching costs more than the QP
         for other in others:
-            if other is not region and float(np.max(other.A @ th - other.b)) < -_INSIDE:
+            if other is not region and _holds(other, th):
                 step.region.neighbours[step.facet] = other.active
                 return True
         return False
@@ -398,6 +398,11 @@ class _SequenceExplorer:
                 tick(1)
             stack.extend(steps)
         return found
+
+
+def _holds(region: CriticalRegion, th: NDArray[np.float64]) -> bool:
+    """Whether ``th`` lies inside ``region`` by more than :data:`_INSIDE`."""
+    return float(np.max(region.A @ th - region.b)) < -_INSIDE
 
 
 @dataclasses.dataclass

@@ -85,7 +85,7 @@ def _ratio(A, s, d, tight, ad):  # type: ignore[no-untyped-def]
     return enter
 
 
-def _move(A, x, s, d, ad, tight, step):  # type: ignore[no-untyped-def]
+def _move(x, s, d, ad, tight, step):  # type: ignore[no-untyped-def]
     for q in range(x.shape[0]):
         x[q] += step * d[q]
     for i in range(s.shape[0]):
@@ -135,7 +135,7 @@ def _vertex(A, b, x, s, c, basis, Binv, tight, given):  # type: ignore[no-untype
             enter = _ratio(A, s, p, tight, ad)
         if enter < 0:
             return False
-        _move(A, x, s, p, ad, tight, max(s[enter], 0.0) / ad[enter])
+        _move(x, s, p, ad, tight, max(s[enter], 0.0) / ad[enter])
         tight[enter] = True
         basis[k] = enter
         if _orthogonal(U, k, A[enter], v) < 1e-9:
@@ -274,7 +274,7 @@ def _climb(A, b, c, x, s, basis, Binv, tight):  # type: ignore[no-untyped-def]
         else:
             still = 0
             bland = False
-        _move(A, x, s, d, ad, tight, step)
+        _move(x, s, d, ad, tight, step)
         for q in range(n):
             v = 0.0
             for k in range(n):
