@@ -1,4 +1,4 @@
-"""The compiled polytope LPs of the explicit-MPC build, judged by HiGHS (scipy)."""
+"""The compiled polytope LPs of the explicit-MPC build, judged by HiGHS (scipy), and its search of built regions."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import pytest
 from scipy.optimize import linprog
 
 from clutch_ros.mpc import mpqp
-from clutch_ros.mpc.polytope import OK, facet_extreme, region_facets
+from clutch_ros.mpc.polytope import OK, facet_extreme, facet_probes, first_holding, region_facets
 
 D = 7
 FREE = [(None, None)] * D
@@ -137,3 +137,109 @@ def test_failed_lp_falls_back_to_daqp(monkeypatch: pytest.MonkeyPatch) -> None:
     assert compiled[1] == pytest.approx(fallback[1], abs=1e-7)
     np.testing.assert_allclose(compiled[2], fallback[2], atol=1e-6)
     np.testing.assert_allclose(compiled[3], fallback[3], atol=1e-6)
+
+
+def test_facet_probes_are_the_facet_extremes_moved_across() -> None:
+    """One compiled call per region gives, facet by facet, what :func:`facet_extreme` gives."""
+    rng = np.random.default_rng(5)
+    A, b = _polytope(rng, 40)
+    status, _, _, _, _, radii, points = region_facets(A, b, np.zeros(D))
+    assert status == OK
+    rows = np.flatnonzero(radii > 1e-3)
+    directions = rng.normal(size=(rows.shape[0], D))
+    probes, ok = facet_probes(A, b, rows, points[rows], directions, 0.25, 1e-5)
+    assert ok.all()
+    for j, k in enumerate(rows):
+        d = directions[j] - (directions[j] @ A[k]) * A[k]
+        x, _ = facet_extreme(A, b, int(k), points[k], d)
+        np.testing.assert_allclose(probes[j], x + 0.25 * (points[k] - x) + 1e-5 * A[k], atol=1e-12)
+        assert A[k] @ probes[j] - b[k] == pytest.approx(1e-5, abs=1e-9)  # just across its own row
+        others = np.arange(A.shape[0]) != k
+        assert np.max(A[others] @ probes[j] - b[others]) < 0.0  # and inside every other
+
+
+def _random_regions(rng: np.random.Generator, count: int) -> list[mpqp.CriticalRegion]:
+    """Small boxes cut by one random halfspace each, scattered over the parameter box, as built regions."""
+    regions = []
+    for _ in range(count):
+        centre = rng.uniform(-0.9, 0.9, D)
+        half = rng.uniform(0.02, 0.1, D)
+        normal = rng.normal(size=D)
+        normal /= np.linalg.norm(normal)
+        A = np.vstack([np.eye(D), -np.eye(D), normal[None, :]])
+        b = np.concatenate([centre + half, half - centre, [normal @ centre + 0.5 * half.min()]])
+        regions.append(mpqp.CriticalRegion(
+            sequence=0, active=(len(regions),), A=A, b=b, Z=np.zeros((1, D)), z0=np.zeros(1), Cq=np.zeros((0, 0)),
+            c=np.zeros(D), c0=0.0, center=centre, radius=float(half.min()), lower=centre - half, upper=centre + half,
+            points=centre[None, :], crossable=np.array([False] * (2 * D) + [True]), neighbours=[-1] * (2 * D + 1),
+            faces=[b""] * (2 * D) + [bytes([len(regions) % 3])], backs=[b""] * (2 * D + 1)))
+    return regions
+
+
+def _holders(A: np.ndarray, b: np.ndarray, th: np.ndarray, margin: float) -> list[int]:
+    """The regions (rows ``A[r]``, ``b[r]``, stacked) that hold ``th`` with every slack above ``margin``."""
+    return np.flatnonzero(np.max(A @ th - b, axis=1) < -margin).tolist()
+
+
+def test_packed_regions_find_what_a_full_search_finds() -> None:
+    """Past several doublings of every array, the search by hyperplane gives a region a brute-force search gives."""
+    rng = np.random.default_rng(2)
+    regions = _random_regions(rng, 1500)
+    packed = mpqp._Packed(D)
+    for region in regions:
+        packed.add(region)
+    assert packed.count == 1500 and packed.boxes.shape[0] > 1500 and packed.b.shape[0] > 16384
+    A, b = np.stack([region.A for region in regions]), np.stack([region.b for region in regions])
+    found = 0
+    near = np.array([regions[r].center for r in rng.integers(0, 1500, 2000)]) + rng.normal(0.0, 0.02, (2000, D))
+    for th in np.vstack([near, rng.uniform(-1.0, 1.0, (1000, D))]):
+        holding = _holders(A, b, th, 1e-7)
+        for key in (b"\x00", b"\x01", b"\x02"):
+            holders = [r for r in holding if regions[r].faces[-1] == key]
+            r = packed.holding(key, -1, th)
+            if holders:
+                assert r == holders[-1]  # the last built of them
+                found += 1
+            else:
+                assert r == -1
+    assert found > 1000
+    assert packed.holding(b"no such hyperplane", -1, np.zeros(D)) == -1
+
+
+def test_only_the_regions_added_last_are_searched(monkeypatch: pytest.MonkeyPatch) -> None:
+    rng = np.random.default_rng(6)
+    regions = _random_regions(rng, 30)
+    packed = mpqp._Packed(D)
+    for region in regions:
+        packed.add(region)
+    key = regions[0].faces[-1]  # regions 0, 3, ..., 27 carry it
+    th = regions[0].center
+    assert packed.holding(key, -1, th) == 0
+    monkeypatch.setattr(mpqp, "_SEARCHED", 9)  # regions 3..27: region 0 is not searched
+    assert packed.holding(key, -1, th) in (-1, *[r for r in range(3, 30, 3) if np.max(regions[r].A @ th - regions[r].b) < -1e-7])
+    assert packed.holding(key, 0, th) == 0  # but a hint is always tried
+
+
+def test_first_holding_tries_the_hint_first_and_keeps_the_margin() -> None:
+    rng = np.random.default_rng(4)
+    regions = _random_regions(rng, 50)
+    packed = mpqp._Packed(D)
+    for region in regions:
+        packed.add(region)
+    r = 17
+    th = regions[r].center
+    key = regions[r].faces[-1]
+    assert packed.holding(key, r, th) == r
+    # A hint that does not hold the point is passed over; the list still answers.
+    other = next(k for k in range(50) if k != r and np.max(regions[k].A @ th - regions[k].b) > 0)
+    A, b = np.stack([region.A for region in regions]), np.stack([region.b for region in regions])
+    holders = [k for k in _holders(A, b, th, 1e-7) if regions[k].faces[-1] == key]
+    assert packed.holding(key, other, th) == holders[-1]
+    # A point on a row (slack 0) is not held with a positive margin, and is with a negative one.
+    edge = th.copy()
+    q = int(np.argmin(regions[r].A[-1]))  # along it the cut row only gains slack
+    edge[q] = regions[r].upper[q]
+    ids = np.array([r], dtype=np.int64)
+    boxes = packed.boxes[r][None, :]
+    assert first_holding(edge, -1, boxes[0], ids, boxes, 0, 1, packed.offsets, packed.A, packed.b, 1e-7) == -1
+    assert first_holding(edge, -1, boxes[0], ids, boxes, 0, 1, packed.offsets, packed.A, packed.b, -1e-7) == r

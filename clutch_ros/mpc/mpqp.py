@@ -38,7 +38,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from .polytope import OK, facet_extreme, region_facets
+from .polytope import OK, facet_probes, first_holding, region_facets
 from .problem import NTHETA, SequenceProgram
 
 __all__ = ["CriticalRegion", "explore_sequence", "chebyshev_ball"]
@@ -51,7 +51,7 @@ _STEP = 1e-5
 _JITTER = 1e-4
 _RETRIES = 2
 _INSIDE = 1e-7
-_FACE_REGIONS = 8
+_SEARCHED = 4096
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,8 +62,8 @@ class CriticalRegion:
     ``center`` and ``radius`` the Chebyshev ball; ``lower``/``upper`` the bounding box;
     ``points`` the centre and the relative Chebyshev centres of the facets (points of the closed region;
     ``points[1 + k]`` lies on row ``k``); ``crossable[k]`` whether row ``k`` borders another region
-    rather than the parameter box or the mode of step 0, and ``neighbours[k]`` the active set
-    last found across it (before a QP there: the region it was entered from, or None);
+    rather than the parameter box or the mode of step 0, and ``neighbours[k]`` the number of the
+    region last found across it (before a QP there: of the region it was entered from, or -1);
     ``faces[k]`` and ``backs[k]`` its hyperplane, and the reversed one, rounded to 1e-6 as keys.
     """
 
@@ -82,7 +82,7 @@ class CriticalRegion:
     upper: NDArray[np.float64]
     points: NDArray[np.float64]
     crossable: NDArray[np.bool_]
-    neighbours: list[tuple[int, ...] | None] = dataclasses.field(default_factory=list)
+    neighbours: list[int] = dataclasses.field(default_factory=list)
     faces: list[bytes] = dataclasses.field(default_factory=list)
     backs: list[bytes] = dataclasses.field(default_factory=list)
 
@@ -212,8 +212,8 @@ class _SequenceExplorer:
         self.bounds_b = np.concatenate([box_b, prog.t])
         self.lower = np.full(prog.G.shape[0], -_INF)
         self.seen: set[tuple[int, ...]] = set()
-        self.built: dict[tuple[int, ...], CriticalRegion] = {}
-        self.faces: dict[bytes, list[CriticalRegion]] = {}  # built regions by the hyperplane of each crossable facet
+        self.built: dict[tuple[int, ...], int] = {}  # active set -> index in regions
+        self.packed = _Packed(d)
         self.rng = np.random.default_rng(index)
         self.regions: list[CriticalRegion] = []
 
@@ -294,12 +294,12 @@ class _SequenceExplorer:
         rounded = np.rint(np.column_stack([A, b]) * 1e6).astype(np.int64)
         faces = [rounded[i].tobytes() if crossable[i] else b"" for i in range(len(keep))]
         backs = [(-rounded[i]).tobytes() if crossable[i] else b"" for i in range(len(keep))]
-        neighbours: list[tuple[int, ...] | None] = [None] * len(keep)
+        neighbours = [-1] * len(keep)
         if source is not None:
             # The facet it was entered through leads back.
             for i in np.flatnonzero(crossable).tolist():
                 if backs[i] == source[0].faces[source[1]]:
-                    neighbours[i] = source[0].active
+                    neighbours[i] = self.built[source[0].active]
         points = [(facet_points[1 + i] + _STEP * A[i], i) for i in np.flatnonzero(crossable).tolist()]
         Cq, cq = p.cost_quadratic, p.cost_linear
         # V(z, th) with z = Z th + z0: quadratic in th.
@@ -320,42 +320,39 @@ class _SequenceExplorer:
         only one of them. These extra steps start a quarter of the way from an
         extreme point of the facet (an LP in a random direction) to its centre.
         """
+        rows = np.repeat(np.flatnonzero(region.crossable), per_facet)
+        if rows.shape[0] == 0:
+            return []
+        directions = rng.normal(size=(rows.shape[0], region.A.shape[1]))
+        points, ok = facet_probes(region.A, region.b, rows, region.points[1 + rows], directions, 0.25, _STEP)
         seeds = []
-        for k in np.flatnonzero(region.crossable).tolist():
-            a, beta, fc = region.A[k], float(region.b[k]), region.points[1 + k]
-            for _ in range(per_facet):
-                d = rng.normal(size=a.shape[0])
-                d -= (d @ a) * a
-                x, ok = facet_extreme(region.A, region.b, k, fc, d)
-                if not ok:
-                    x = _lp(-d, region.A, region.b, (a, beta))
-                if x is not None:
-                    seeds.append(_Step(x + 0.25 * (fc - x) + _STEP * a, k, region))
+        for j, k in enumerate(rows.tolist()):
+            if not ok[j]:
+                a, fc = region.A[k], region.points[1 + k]
+                d = directions[j] - (directions[j] @ a) * a
+                x = _lp(-d, region.A, region.b, (a, float(region.b[k])))
+                if x is None:
+                    continue
+                points[j] = x + 0.25 * (fc - x) + _STEP * a
+            seeds.append(_Step(points[j], k, region))
         return seeds
 
     def known(self, step: _Step) -> bool:
         """Whether the point of ``step`` lies well inside a region already built across its facet.
 
-        The candidates are the region last found across the facet and the
-        regions with the same hyperplane, reversed, among their facets. Inside
-        one of them the optimal active set is that region's own, so no QP is
-        needed to tell that the point leads nowhere new.
+        The candidates are the region last found across the facet, then every
+        region with the same hyperplane, reversed, among its facets (one
+        compiled search of their bounding boxes and rows). Inside one of them
+        the optimal active set is that region's own, so no QP is needed to tell
+        that the point leads nowhere new.
         """
         if step.region is None:
             return False
-        th = step.point
-        hint = step.region.neighbours[step.facet]
-        region = self.built.get(hint) if hint is not None else None
-        if region is not None and _holds(region, th):
-            return True
-        others = self.faces.get(step.region.backs[step.facet], ())
-        if len(others) > _FACE_REGIONS:
-            return False  # a hyperplane that many regions share, such as a bound: searching costs more than the QP
-        for other in others:
-            if other is not region and _holds(other, th):
-                step.region.neighbours[step.facet] = other.active
-                return True
-        return False
+        other = self.packed.holding(step.region.backs[step.facet], step.region.neighbours[step.facet], step.point)
+        if other < 0:
+            return False
+        step.region.neighbours[step.facet] = other
+        return True
 
     def explore(self, seeds: list[NDArray[np.float64]] | list[_Step], tick: Callable[[int], None] | None = None) -> int:
         """Explore from ``seeds`` (points, or steps across facets); return the number of new regions.
@@ -374,7 +371,7 @@ class _SequenceExplorer:
             if active is None:
                 continue
             if step.region is not None and active in self.built:
-                step.region.neighbours[step.facet] = active
+                step.region.neighbours[step.facet] = self.built[active]
             if active in self.seen:
                 continue
             region, steps = self.region(active, th, None if step.region is None else (step.region, step.facet))
@@ -387,12 +384,11 @@ class _SequenceExplorer:
                     self.seen.add(active)
                 continue
             self.seen.add(active)
-            self.built[active] = region
-            for k in np.flatnonzero(region.crossable).tolist():
-                self.faces.setdefault(region.faces[k], []).append(region)
+            self.built[active] = len(self.regions)
+            self.packed.add(region)
             self.regions.append(region)
             if step.region is not None:
-                step.region.neighbours[step.facet] = active
+                step.region.neighbours[step.facet] = self.built[active]
             found += 1
             if tick is not None:
                 tick(1)
@@ -400,9 +396,67 @@ class _SequenceExplorer:
         return found
 
 
-def _holds(region: CriticalRegion, th: NDArray[np.float64]) -> bool:
-    """Whether ``th`` lies inside ``region`` by more than :data:`_INSIDE`."""
-    return float(np.max(region.A @ th - region.b)) < -_INSIDE
+class _Packed:
+    """The regions built so far in flat arrays, for :func:`~clutch_ros.mpc.polytope.first_holding`.
+
+    Region ``r`` (the ``r``-th built) is rows ``offsets[r]:offsets[r + 1]`` of
+    ``A``, ``b``, with the bounding box ``boxes[r]`` (lower ends, then upper).
+    ``ids[key]`` lists the regions with the hyperplane ``key`` among their
+    crossable facets: their numbers, a copy of their boxes (so that a search
+    reads one block of memory) and the count. Every array doubles when it is full.
+    """
+
+    def __init__(self, d: int) -> None:
+        self.count = 0
+        self.offsets = np.zeros(1025, dtype=np.int64)
+        self.boxes = np.empty((1024, 2 * d))
+        self.A = np.empty((16384, d))
+        self.b = np.empty(16384)
+        self.ids: dict[bytes, list] = {}
+
+    def add(self, region: CriticalRegion) -> None:
+        r = self.count
+        if r + 1 == self.boxes.shape[0]:
+            self.offsets, self.boxes = _doubled(self.offsets), _doubled(self.boxes)
+        start = int(self.offsets[r])
+        end = start + region.A.shape[0]
+        while end > self.b.shape[0]:
+            self.A, self.b = _doubled(self.A), _doubled(self.b)
+        self.A[start:end] = region.A
+        self.b[start:end] = region.b
+        self.offsets[r + 1] = end
+        box = self.boxes[r]
+        box[:region.lower.shape[0]] = region.lower
+        box[region.lower.shape[0]:] = region.upper
+        self.count = r + 1
+        for k in np.flatnonzero(region.crossable).tolist():
+            entry = self.ids.get(region.faces[k])
+            if entry is None:
+                entry = self.ids[region.faces[k]] = [np.empty(4, dtype=np.int64), np.empty((4, box.shape[0])), 0]
+            elif entry[2] == entry[0].shape[0]:
+                entry[0], entry[1] = _doubled(entry[0]), _doubled(entry[1])
+            entry[0][entry[2]] = r
+            entry[1][entry[2]] = box
+            entry[2] += 1
+
+    def holding(self, key: bytes, hint: int, th: NDArray[np.float64]) -> int:
+        """Region ``hint`` (-1: none), or one with hyperplane ``key``, that holds ``th`` by more than :data:`_INSIDE`; -1 if none.
+
+        Only the :data:`_SEARCHED` regions added last with that hyperplane are
+        searched: a longer search costs more than the QP it would save.
+        """
+        ids, boxes, count = self.ids.get(key, _NO_IDS)
+        return int(first_holding(th, hint, self.boxes[max(hint, 0)], ids, boxes, max(count - _SEARCHED, 0), count,
+                                 self.offsets, self.A, self.b, _INSIDE))
+
+
+_NO_IDS = (np.empty(0, dtype=np.int64), np.empty((0, 0)), 0)
+
+
+def _doubled(x: NDArray) -> NDArray:
+    out = np.empty((2 * x.shape[0],) + x.shape[1:], dtype=x.dtype)
+    out[:x.shape[0]] = x
+    return out
 
 
 @dataclasses.dataclass

@@ -35,7 +35,7 @@ try:
 except ImportError:  # pragma: no cover - numba is a pinned dependency
     numba = None
 
-__all__ = ["region_facets", "facet_extreme", "OK"]
+__all__ = ["region_facets", "facet_extreme", "facet_probes", "first_holding", "OK"]
 
 OK = 1
 """Status of a routine that converged."""
@@ -501,6 +501,60 @@ def facet_extreme(A, b, k, inside, direction):  # type: ignore[no-untyped-def]
     return inside + N @ y, ok
 
 
+def facet_probes(A, b, rows, inside, directions, share, step):  # type: ignore[no-untyped-def]
+    """One point just across each facet ``rows[j]``, ``share`` of the way from an extreme point to ``inside[j]``.
+
+    The extreme point is the one furthest along ``directions[j]`` projected onto
+    the facet (:func:`facet_extreme`); the point is then moved ``step`` across
+    the row. ``ok[j]`` is False where that LP failed, and the caller solves it
+    another way.
+    """
+    out = np.empty((rows.shape[0], A.shape[1]))
+    ok = np.zeros(rows.shape[0], dtype=np.bool_)
+    for j in range(rows.shape[0]):
+        k = rows[j]
+        a = A[k]
+        d = directions[j] - (directions[j] @ a) * a
+        x, ok[j] = facet_extreme(A, b, k, inside[j], d)
+        out[j] = x + share * (inside[j] - x) + step * a
+    return out, ok
+
+
+def first_holding(th, first, first_box, ids, boxes, start, count, offsets, A, b, margin):  # type: ignore[no-untyped-def]
+    """A region that holds ``th`` with every row slack above ``margin``: ``first``, else the last such of ``ids[start:count]``; -1 if none.
+
+    Region ``r`` is rows ``offsets[r]:offsets[r + 1]`` of ``A x <= b``. Its
+    bounding box (lower ends, then upper ends: ``first_box`` for ``first``,
+    ``boxes[t]`` for ``ids[t]``) is tested first. ``first`` (-1 for none) is the
+    likeliest; the list runs from its last id back, since the regions built
+    last lie nearest to the point being explored.
+    """
+    if first >= 0 and _in_box(th, first_box) and _holding(th, first, offsets, A, b, margin):
+        return first
+    for t in range(count - 1, start - 1, -1):
+        r = ids[t]
+        if r != first and _in_box(th, boxes[t]) and _holding(th, r, offsets, A, b, margin):
+            return r
+    return -1
+
+
+def _in_box(th, box):  # type: ignore[no-untyped-def]
+    d = th.shape[0]
+    for q in range(d):
+        if th[q] < box[q] - _FEASIBLE or th[q] > box[d + q] + _FEASIBLE:
+            return False
+    return True
+
+
+def _holding(th, r, offsets, A, b, margin):  # type: ignore[no-untyped-def]
+    for i in range(offsets[r], offsets[r + 1]):
+        v = -b[i]
+        for q in range(th.shape[0]):
+            v += A[i, q] * th[q]
+        if v >= -margin:
+            return False
+    return True
+
 if numba is not None:
     _slacks = numba.njit(cache=True)(_slacks)
     _invert = numba.njit(cache=True)(_invert)
@@ -518,3 +572,7 @@ if numba is not None:
     _facets_at = numba.njit(cache=True)(_facets_at)
     region_facets = numba.njit(cache=True)(region_facets)
     facet_extreme = numba.njit(cache=True)(facet_extreme)
+    facet_probes = numba.njit(cache=True)(facet_probes)
+    _in_box = numba.njit(cache=True)(_in_box)
+    _holding = numba.njit(cache=True)(_holding)
+    first_holding = numba.njit(cache=True)(first_holding)
