@@ -11,12 +11,13 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ..params import DrivelineParams
 from .locate import SearchTree, build_search_tree
 from .mpqp import CriticalRegion, explore_sequence
 from .partition import SOLVER_VERSION, Partition
-from .problem import NU, PARAMETER_NAMES, EmpcConfig, MpcProblem, SequenceProgram
+from .problem import NTHETA, NU, PARAMETER_NAMES, EmpcConfig, MpcProblem, SequenceProgram
 
 __all__ = ["build_partition", "assemble_partition"]
 
@@ -40,34 +41,34 @@ def build_partition(plant: DrivelineParams, config: EmpcConfig, *, progress: boo
     load_before = os.getloadavg()
     count = len(problem.sequences)
     jobs = min(jobs if jobs > 0 else (os.cpu_count() or 1), count)
-    found: list[list[CriticalRegion]] = [[] for _ in range(count)]
+    found: list[_Pieces | None] = [None] * count
     per_sequence: list[dict[str, object]] = [{} for _ in range(count)]
     with tqdm(total=count, desc=f"N={config.horizon} mode sequences", unit="seq",
               disable=not progress, dynamic_ncols=True) as bar_seq, \
             tqdm(desc="critical regions", unit="reg", disable=not progress, dynamic_ncols=True) as bar_reg:
 
-        def finished(index: int, regions: list[CriticalRegion], completion: dict[str, float], seconds: float) -> None:
-            found[index] = regions
+        def finished(index: int, pieces: _Pieces, completion: dict[str, float], seconds: float) -> None:
+            found[index] = pieces
             per_sequence[index] = {"modes": [("slip", "stick")[m] for m in problem.sequences[index].modes],
-                                   "regions": len(regions), "seconds": round(seconds, 3), **completion}
+                                   "regions": pieces.count, "seconds": round(seconds, 3), **completion}
             bar_seq.update(1)
             if log is not None:
-                log(f"sequence {index} {per_sequence[index]['modes']}: {len(regions)} regions in {seconds:.1f} s")
+                log(f"sequence {index} {per_sequence[index]['modes']}: {pieces.count} regions in {seconds:.1f} s")
 
         if jobs <= 1:
             for index, prog in enumerate(problem.sequences):
                 finished(index, *_explore(prog, index, samples, rounds, seed, problem.quadratic, bar_reg.update))
         else:
             _explore_in_parallel(problem, jobs, samples, rounds, seed, bar_reg, finished)
-    regions = [r for part in found for r in part]
+    pieces = _Pieces.joined([part for part in found if part is not None])
     region_seconds = time.perf_counter() - start
     tree = None
     if problem.quadratic:
+        assert pieces.points is not None and pieces.point_offsets is not None
+        points = np.split(pieces.points, pieces.point_offsets[1:-1])
         with tqdm(desc="search tree leaves", unit="leaf", disable=not progress, leave=True, dynamic_ncols=True) as bar:
-            tree = build_search_tree(np.vstack([r.A for r in regions]), np.concatenate([r.b for r in regions]),
-                                     np.concatenate([[0], np.cumsum([r.A.shape[0] for r in regions])]).astype(np.int64),
-                                     [r.points for r in regions], np.stack([r.lower for r in regions]),
-                                     np.stack([r.upper for r in regions]), seed=seed, tick=bar.update)
+            tree = build_search_tree(pieces.A, pieces.b, pieces.offsets, points, pieces.lower, pieces.upper,
+                                     seed=seed, tick=bar.update)
     seconds = time.perf_counter() - start
     header = {
         **problem.identity(SOLVER_VERSION),
@@ -84,27 +85,92 @@ def build_partition(plant: DrivelineParams, config: EmpcConfig, *, progress: boo
         "python": platform.python_version(),
         "built_at_unix": int(time.time()),
     }
-    return assemble_partition(problem, regions, tree, header)
+    return assemble_partition(problem, pieces, tree, header)
 
 
 def _explore(prog: SequenceProgram, index: int, samples: int, rounds: int, seed: int, quadratic: bool,
-             tick: Callable[[int], object] | None) -> tuple[list[CriticalRegion], dict[str, float], float]:
+             tick: Callable[[int], object] | None) -> tuple[_Pieces, dict[str, float], float]:
     t0 = time.perf_counter()
     completion: dict[str, float] = {}
     regions = explore_sequence(prog, index, samples=samples, rounds=rounds, seed=seed, tick=tick, report=completion)
-    return [_kept(r, quadratic) for r in regions], completion, time.perf_counter() - t0
+    return _Pieces.of(regions, quadratic), completion, time.perf_counter() - t0
 
 
-def _kept(region: CriticalRegion, quadratic: bool) -> CriticalRegion:
-    """What the partition keeps of ``region`` (:func:`assemble_partition`), so that a worker sends back less.
+@dataclasses.dataclass
+class _Pieces:
+    """What the partition keeps of a list of regions (:func:`assemble_partition`), in a few flat arrays.
 
-    The first move of the optimiser; the value's quadratic term and the facet
-    points only for the quadratic cost, which needs them.
+    Region ``r`` is rows ``offsets[r]:offsets[r + 1]`` of ``A th <= b``, with the
+    first move ``law[r]`` (columns ``[th | 1]``), the value's linear and constant
+    terms, its sequence and bounding box. The value's quadratic term and the
+    facet points (rows ``point_offsets[r]:point_offsets[r + 1]`` of ``points``)
+    only for the quadratic cost, which needs them. A worker sends these arrays
+    back instead of one object per region, which would take longer to pickle
+    than some sequences take to explore.
     """
-    return dataclasses.replace(region, Z=region.Z[:NU].copy(), z0=region.z0[:NU].copy(),
-                               Cq=region.Cq if quadratic else np.zeros((0, 0)),
-                               points=region.points if quadratic else region.points[:1].copy(),
-                               neighbours=[], faces=[], backs=[])
+
+    offsets: NDArray[np.int64]
+    A: NDArray[np.float64]
+    b: NDArray[np.float64]
+    law: NDArray[np.float64]
+    cost_linear: NDArray[np.float64]
+    cost_constant: NDArray[np.float64]
+    sequence: NDArray[np.int32]
+    lower: NDArray[np.float64]
+    upper: NDArray[np.float64]
+    cost_quadratic: NDArray[np.float64] | None = None
+    points: NDArray[np.float64] | None = None
+    point_offsets: NDArray[np.int64] | None = None
+
+    @property
+    def count(self) -> int:
+        return int(self.offsets.shape[0] - 1)
+
+    @classmethod
+    def of(cls, regions: list[CriticalRegion], quadratic: bool) -> _Pieces:
+        d = NTHETA
+        if not regions:
+            return cls(offsets=np.zeros(1, dtype=np.int64), A=np.zeros((0, d)), b=np.zeros(0),
+                       law=np.zeros((0, NU, d + 1)), cost_linear=np.zeros((0, d)), cost_constant=np.zeros(0),
+                       sequence=np.zeros(0, dtype=np.int32), lower=np.zeros((0, d)), upper=np.zeros((0, d)),
+                       cost_quadratic=np.zeros((0, d, d)) if quadratic else None,
+                       points=np.zeros((0, d)) if quadratic else None,
+                       point_offsets=np.zeros(1, dtype=np.int64) if quadratic else None)
+        return cls(
+            offsets=_offsets([r.A.shape[0] for r in regions]),
+            A=np.vstack([r.A for r in regions]),
+            b=np.concatenate([r.b for r in regions]),
+            law=np.stack([np.hstack([r.Z[:NU], r.z0[:NU, None]]) for r in regions]),
+            cost_linear=np.stack([r.c for r in regions]),
+            cost_constant=np.array([r.c0 for r in regions]),
+            sequence=np.array([r.sequence for r in regions], dtype=np.int32),
+            lower=np.stack([r.lower for r in regions]),
+            upper=np.stack([r.upper for r in regions]),
+            cost_quadratic=np.stack([r.Cq for r in regions]) if quadratic else None,
+            points=np.vstack([r.points for r in regions]) if quadratic else None,
+            point_offsets=_offsets([r.points.shape[0] for r in regions]) if quadratic else None,
+        )
+
+    @classmethod
+    def joined(cls, parts: list[_Pieces]) -> _Pieces:
+        """The regions of ``parts``, in order."""
+        def cat(name: str) -> NDArray | None:
+            arrays = [getattr(part, name) for part in parts]
+            return None if arrays[0] is None else np.concatenate(arrays)
+
+        def shifted(name: str) -> NDArray[np.int64] | None:
+            if getattr(parts[0], name) is None:
+                return None
+            return _offsets(np.concatenate([np.diff(getattr(part, name)) for part in parts]))
+
+        return cls(offsets=shifted("offsets"), A=cat("A"), b=cat("b"), law=cat("law"), cost_linear=cat("cost_linear"),
+                   cost_constant=cat("cost_constant"), sequence=cat("sequence"), lower=cat("lower"),
+                   upper=cat("upper"), cost_quadratic=cat("cost_quadratic"), points=cat("points"),
+                   point_offsets=shifted("point_offsets"))
+
+
+def _offsets(sizes: list[int] | NDArray[np.int64]) -> NDArray[np.int64]:
+    return np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
 
 
 _counter: Any = None
@@ -121,12 +187,12 @@ def _worker(counter: Any) -> None:
 
 
 def _explore_counted(prog: SequenceProgram, index: int, samples: int, rounds: int, seed: int,
-                     quadratic: bool) -> tuple[list[CriticalRegion], dict[str, float], float]:
+                     quadratic: bool) -> tuple[_Pieces, dict[str, float], float]:
     return _explore(prog, index, samples, rounds, seed, quadratic, _tick)
 
 
 def _explore_in_parallel(problem: MpcProblem, jobs: int, samples: int, rounds: int, seed: int, bar: Any,
-                         finished: Callable[[int, list[CriticalRegion], dict[str, float], float], None]) -> None:
+                         finished: Callable[[int, _Pieces, dict[str, float], float], None]) -> None:
     """Explore the sequences in ``jobs`` processes; a shared counter feeds the region bar.
 
     Leaving early (an error, Ctrl-C) terminates the workers.
@@ -147,36 +213,32 @@ def _explore_in_parallel(problem: MpcProblem, jobs: int, samples: int, rounds: i
                 finished(k, *pending.pop(k).get())
 
 
-def assemble_partition(problem: MpcProblem, regions: list[CriticalRegion], tree: SearchTree | None,
+def assemble_partition(problem: MpcProblem, pieces: _Pieces, tree: SearchTree | None,
                        header: dict[str, object]) -> Partition:
-    """Pack ``regions`` of ``problem`` into the arrays of a :class:`Partition`."""
-    n = len(regions)
+    """Pack the regions ``pieces`` of ``problem`` into a :class:`Partition`."""
+    n = pieces.count
     if n == 0:
         raise ValueError("no critical region was found; the parameter box admits no feasible point")
-    sizes = np.array([r.A.shape[0] for r in regions], dtype=np.int64)
-    offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-    law = np.stack([np.hstack([r.Z[:NU], r.z0[:NU, None]]) for r in regions])
-    quadratic = problem.quadratic
     partition = Partition(
         center=problem.center.copy(),
         halfwidth=problem.halfwidth.copy(),
-        offsets=offsets,
-        A=np.vstack([r.A for r in regions]),
-        b=np.concatenate([r.b for r in regions]),
-        law=law,
-        cost_linear=np.stack([r.c for r in regions]),
-        cost_constant=np.array([r.c0 for r in regions]),
-        sequence=np.array([r.sequence for r in regions], dtype=np.int32),
-        lower=np.stack([r.lower for r in regions]),
-        upper=np.stack([r.upper for r in regions]),
+        offsets=pieces.offsets,
+        A=pieces.A,
+        b=pieces.b,
+        law=pieces.law,
+        cost_linear=pieces.cost_linear,
+        cost_constant=pieces.cost_constant,
+        sequence=pieces.sequence,
+        lower=pieces.lower,
+        upper=pieces.upper,
         modes=np.array([p.modes for p in problem.sequences], dtype=np.int32),
         header=dict(header),
         tree=tree,
-        cost_quadratic=np.stack([r.Cq for r in regions]) if quadratic else None,
+        cost_quadratic=pieces.cost_quadratic if problem.quadratic else None,
     )
     header = dict(header)
     header["regions"] = n
     header["distinct_laws"] = partition.distinct_laws()
     header["mode_sequences"] = len(problem.sequences)
-    header["halfspaces"] = int(offsets[-1])
+    header["halfspaces"] = int(pieces.offsets[-1])
     return dataclasses.replace(partition, header=header)
