@@ -340,9 +340,10 @@ class _SequenceExplorer:
     def known(self, step: _Step) -> bool:
         """Whether the point of ``step`` lies well inside a region already built across its facet.
 
-        The candidates are the region last found across the facet, then every
-        region with the same hyperplane, reversed, among its facets (one
-        compiled search of their bounding boxes and rows). Inside one of them
+        The candidates are the region last found across the facet, then the
+        regions with the same hyperplane, reversed, among their facets, the
+        newest :data:`_SEARCHED` of them (one compiled search of their bounding
+        boxes and rows). Inside one of them
         the optimal active set is that region's own, so no QP is needed to tell
         that the point leads nowhere new.
         """
