@@ -18,6 +18,11 @@ SHM = Path("/dev/shm")
 _SHM_PATTERNS = ("fastrtps_*", "sem.fastrtps_*")  # Fast DDS segments and port semaphores
 
 
+def _shm_files() -> list[Path]:
+    """The Fast DDS files in ``/dev/shm`` (none if it does not exist)."""
+    return [p for pattern in _SHM_PATTERNS for p in SHM.glob(pattern)] if SHM.exists() else []
+
+
 def _shm_in_use() -> set[str]:
     """Shared-memory files some live process still maps or holds open."""
     used: set[str] = set()
@@ -45,7 +50,7 @@ def ros_isolation() -> Iterator[None]:
                                             "RMW_IMPLEMENTATION", "CLUTCH_ROS_CACHE_DIR")}
     os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_LOG_DIR=log_dir,
                       RMW_IMPLEMENTATION="rmw_fastrtps_cpp", CLUTCH_ROS_CACHE_DIR=cache_dir)
-    before = {p.name for pattern in _SHM_PATTERNS for p in SHM.glob(pattern)} if SHM.exists() else set()
+    before = {p.name for p in _shm_files()}
     yield
     shutil.rmtree(cache_dir, ignore_errors=True)
     for key, value in saved.items():
@@ -55,7 +60,7 @@ def ros_isolation() -> Iterator[None]:
             os.environ[key] = value
     if SHM.exists():
         in_use = _shm_in_use()
-        for path in (p for pattern in _SHM_PATTERNS for p in SHM.glob(pattern)):
+        for path in _shm_files():
             if path.name not in before and path.name not in in_use:
                 path.unlink(missing_ok=True)
 

@@ -176,6 +176,14 @@ def _random_regions(rng: np.random.Generator, count: int) -> list[mpqp.CriticalR
     return regions
 
 
+def _packed(regions: list[mpqp.CriticalRegion]) -> tuple[mpqp._Packed, np.ndarray, np.ndarray]:
+    """``regions`` added to a :class:`mpqp._Packed` in order, and their rows stacked for :func:`_holders`."""
+    packed = mpqp._Packed(D)
+    for region in regions:
+        packed.add(region)
+    return packed, np.stack([region.A for region in regions]), np.stack([region.b for region in regions])
+
+
 def _holders(A: np.ndarray, b: np.ndarray, th: np.ndarray, margin: float) -> list[int]:
     """The regions (rows ``A[r]``, ``b[r]``, stacked) that hold ``th`` with every slack above ``margin``."""
     return np.flatnonzero(np.max(A @ th - b, axis=1) < -margin).tolist()
@@ -185,11 +193,8 @@ def test_packed_regions_find_what_a_full_search_finds() -> None:
     """Past several doublings of every array, the search by hyperplane gives a region a brute-force search gives."""
     rng = np.random.default_rng(2)
     regions = _random_regions(rng, 1500)
-    packed = mpqp._Packed(D)
-    for region in regions:
-        packed.add(region)
+    packed, A, b = _packed(regions)
     assert packed.count == 1500 and packed.boxes.shape[0] > 1500 and packed.b.shape[0] > 16384
-    A, b = np.stack([region.A for region in regions]), np.stack([region.b for region in regions])
     found = 0
     near = np.array([regions[r].center for r in rng.integers(0, 1500, 2000)]) + rng.normal(0.0, 0.02, (2000, D))
     for th in np.vstack([near, rng.uniform(-1.0, 1.0, (1000, D))]):
@@ -209,30 +214,25 @@ def test_packed_regions_find_what_a_full_search_finds() -> None:
 def test_only_the_regions_added_last_are_searched(monkeypatch: pytest.MonkeyPatch) -> None:
     rng = np.random.default_rng(6)
     regions = _random_regions(rng, 30)
-    packed = mpqp._Packed(D)
-    for region in regions:
-        packed.add(region)
+    packed, A, b = _packed(regions)
     key = regions[0].faces[-1]  # regions 0, 3, ..., 27 carry it
     th = regions[0].center
     assert packed.holding(key, -1, th) == 0
     monkeypatch.setattr(mpqp, "_SEARCHED", 9)  # regions 3..27: region 0 is not searched
-    assert packed.holding(key, -1, th) in (-1, *[r for r in range(3, 30, 3) if np.max(regions[r].A @ th - regions[r].b) < -1e-7])
+    assert packed.holding(key, -1, th) in (-1, *[r for r in _holders(A, b, th, 1e-7) if r % 3 == 0 and r > 0])
     assert packed.holding(key, 0, th) == 0  # but a hint is always tried
 
 
 def test_first_holding_tries_the_hint_first_and_keeps_the_margin() -> None:
     rng = np.random.default_rng(4)
     regions = _random_regions(rng, 50)
-    packed = mpqp._Packed(D)
-    for region in regions:
-        packed.add(region)
+    packed, A, b = _packed(regions)
     r = 17
     th = regions[r].center
     key = regions[r].faces[-1]
     assert packed.holding(key, r, th) == r
     # A hint that does not hold the point is passed over; the list still answers.
     other = next(k for k in range(50) if k != r and np.max(regions[k].A @ th - regions[k].b) > 0)
-    A, b = np.stack([region.A for region in regions]), np.stack([region.b for region in regions])
     holders = [k for k in _holders(A, b, th, 1e-7) if regions[k].faces[-1] == key]
     assert packed.holding(key, other, th) == holders[-1]
     # A point on a row (slack 0) is not held with a positive margin, and is with a negative one.

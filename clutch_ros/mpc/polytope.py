@@ -555,6 +555,7 @@ def _holding(th, r, offsets, A, b, margin):  # type: ignore[no-untyped-def]
             return False
     return True
 
+
 if numba is not None:
     _slacks = numba.njit(cache=True)(_slacks)
     _invert = numba.njit(cache=True)(_invert)
