@@ -7,7 +7,7 @@ import pytest
 from scipy.optimize import linprog
 
 from clutch_ros.mpc import mpqp
-from clutch_ros.mpc.polytope import OK, facet_extreme, facet_probes, first_holding, region_facets
+from clutch_ros.mpc.polytope import BLOCK, OK, facet_extreme, facet_probes, first_holding, region_facets
 
 D = 7
 FREE = [(None, None)] * D
@@ -172,7 +172,7 @@ def _random_regions(rng: np.random.Generator, count: int) -> list[mpqp.CriticalR
             sequence=0, active=(len(regions),), A=A, b=b, Z=np.zeros((1, D)), z0=np.zeros(1), Cq=np.zeros((0, 0)),
             c=np.zeros(D), c0=0.0, center=centre, radius=float(half.min()), lower=centre - half, upper=centre + half,
             points=centre[None, :], crossable=np.array([False] * (2 * D) + [True]), neighbours=[-1] * (2 * D + 1),
-            faces=[b""] * (2 * D) + [bytes([len(regions) % 3])], backs=[b""] * (2 * D + 1)))
+            faces=[0] * (2 * D) + [1 + len(regions) % 3], backs=[0] * (2 * D + 1)))
     return regions
 
 
@@ -199,7 +199,7 @@ def test_packed_regions_find_what_a_full_search_finds() -> None:
     near = np.array([regions[r].center for r in rng.integers(0, 1500, 2000)]) + rng.normal(0.0, 0.02, (2000, D))
     for th in np.vstack([near, rng.uniform(-1.0, 1.0, (1000, D))]):
         holding = _holders(A, b, th, 1e-7)
-        for key in (b"\x00", b"\x01", b"\x02"):
+        for key in (1, 2, 3):
             holders = [r for r in holding if regions[r].faces[-1] == key]
             r = packed.holding(key, -1, th)
             if holders:
@@ -208,7 +208,13 @@ def test_packed_regions_find_what_a_full_search_finds() -> None:
             else:
                 assert r == -1
     assert found > 1000
-    assert packed.holding(b"no such hyperplane", -1, np.zeros(D)) == -1
+    assert packed.holding(12345, -1, np.zeros(D)) == -1
+    # Every full block of 64 was searched, so its box is the box around its entries' boxes.
+    ids, boxes, count, blocks = packed.ids[1]
+    assert count > 5 * BLOCK
+    for j in range(count // BLOCK):
+        within = boxes[j * BLOCK:(j + 1) * BLOCK]
+        assert np.array_equal(blocks[j], np.concatenate([within[:, :D].min(0), within[:, D:].max(0)]))
 
 
 def test_only_the_regions_added_last_are_searched(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -241,5 +247,6 @@ def test_first_holding_tries_the_hint_first_and_keeps_the_margin() -> None:
     edge[q] = regions[r].upper[q]
     ids = np.array([r], dtype=np.int64)
     boxes = packed.boxes[r][None, :]
-    assert first_holding(edge, -1, boxes[0], ids, boxes, 0, 1, packed.offsets, packed.A, packed.b, 1e-7) == -1
-    assert first_holding(edge, -1, boxes[0], ids, boxes, 0, 1, packed.offsets, packed.A, packed.b, -1e-7) == r
+    blocks = np.full((1, 2 * D), np.nan)
+    assert first_holding(edge, -1, boxes[0], ids, boxes, blocks, 0, 1, packed.offsets, packed.A, packed.b, 1e-7) == -1
+    assert first_holding(edge, -1, boxes[0], ids, boxes, blocks, 0, 1, packed.offsets, packed.A, packed.b, -1e-7) == r

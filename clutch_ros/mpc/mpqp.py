@@ -16,8 +16,9 @@ give, with :math:`M = G_A H^{-1} G_A^T`,
     \\qquad z(\\theta) = -H^{-1}\\left(f + F\\theta + G_A^T\\lambda_A(\\theta)\\right),
 
 and the region is ``{theta : lambda_A(theta) >= 0, G_I z(theta) <= w_I + S_I theta}``
-inside the parameter box. The exploration starts from feasible points, solves the
-QP there (DAQP) to get the optimal active set, builds its region, and steps across
+inside the parameter box (its rows come from the compiled null-space solution
+of :mod:`~clutch_ros.mpc.affine`). The exploration starts from feasible points, solves the
+QP there (DAQP, one workspace per sequence) to get the optimal active set, builds its region, and steps across
 every facet to a point just outside, where the next QP names the neighbour. The
 facets, the region's Chebyshev ball and bounding box come from the compiled LPs
 of :mod:`~clutch_ros.mpc.polytope` (DAQP solves the region again if one of them
@@ -38,7 +39,8 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from .polytope import OK, facet_probes, first_holding, region_facets
+from . import affine
+from .polytope import BLOCK, OK, facet_probes, first_holding, region_facets
 from .problem import NTHETA, SequenceProgram
 
 __all__ = ["CriticalRegion", "explore_sequence", "chebyshev_ball"]
@@ -52,6 +54,7 @@ _JITTER = 1e-4
 _RETRIES = 2
 _INSIDE = 1e-7
 _SEARCHED = 4096
+_KEY_WEIGHTS = np.random.default_rng(20261215).integers(1, 2**62, NTHETA + 1) | 1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,7 +67,7 @@ class CriticalRegion:
     ``points[1 + k]`` lies on row ``k``); ``crossable[k]`` whether row ``k`` borders another region
     rather than the parameter box or the mode of step 0, and ``neighbours[k]`` the number of the
     region last found across it (before a QP there: of the region it was entered from, or -1);
-    ``faces[k]`` and ``backs[k]`` its hyperplane, and the reversed one, rounded to 1e-6 as keys.
+    ``faces[k]`` and ``backs[k]`` its hyperplane, and the reversed one, rounded to 1e-6 and hashed as keys (0 if not crossable).
     """
 
     sequence: int
@@ -83,8 +86,8 @@ class CriticalRegion:
     points: NDArray[np.float64]
     crossable: NDArray[np.bool_]
     neighbours: list[int] = dataclasses.field(default_factory=list)
-    faces: list[bytes] = dataclasses.field(default_factory=list)
-    backs: list[bytes] = dataclasses.field(default_factory=list)
+    faces: list[int] = dataclasses.field(default_factory=list)
+    backs: list[int] = dataclasses.field(default_factory=list)
 
 
 def _lp(cost: NDArray[np.float64], A: NDArray[np.float64], upper: NDArray[np.float64],
@@ -196,7 +199,6 @@ class _SequenceExplorer:
     def __init__(self, prog: SequenceProgram, index: int) -> None:
         import daqp
 
-        self._qp = daqp.solve
         self.prog = prog
         self.index = index
         self.Hinv = np.linalg.inv(prog.H)
@@ -210,7 +212,15 @@ class _SequenceExplorer:
         self.fixed_b = np.concatenate([box_b, prog.t / Tn])
         self.bounds_A = np.vstack([box_A, prog.T])
         self.bounds_b = np.concatenate([box_b, prog.t])
-        self.lower = np.full(prog.G.shape[0], -_INF)
+        # One DAQP workspace for the sequence: H and G stay, each QP changes the linear term and the bounds.
+        self._cold = np.zeros(prog.G.shape[0], dtype=np.int32)
+        self._qp = daqp.Model()
+        # Set up where every row holds at z = 0 (at th = 0 a row of G may be zero with a negative bound).
+        flag, _ = self._qp.setup(prog.H, prog.f.copy(), prog.G, np.abs(prog.w) + 1.0, np.full(prog.G.shape[0], -_INF),
+                                 self._cold)
+        if flag < 0:
+            raise RuntimeError(f"DAQP set-up of mode sequence {index} failed (exit flag {flag})")
+        self.bounds = np.hstack([prog.S, prog.w[:, None]])  # the QP's bounds w + S th, columns [th | 1]
         self.seen: set[tuple[int, ...]] = set()
         self.built: dict[tuple[int, ...], int] = {}  # active set -> index in regions
         self.packed = _Packed(d)
@@ -221,6 +231,13 @@ class _SequenceExplorer:
         """Whether ``th`` is in the box and in the mode of step 0 of the sequence."""
         return bool(np.all(self.bounds_A @ th <= self.bounds_b))
 
+    def solve(self, th: NDArray[np.float64]) -> tuple[NDArray[np.float64], int, NDArray[np.float64]]:
+        """DAQP's minimiser, exit flag and multipliers at ``th``, from a cold start (no constraint marked active)."""
+        point = np.append(th, 1.0)
+        self._qp.update(f=self.grad @ point, bupper=self.bounds @ point, sense=self._cold)
+        x, _, flag, info = self._qp.solve()
+        return x, flag, info["lam"]
+
     def active_set(self, th: NDArray[np.float64]) -> tuple[int, ...] | None:
         """The optimal active set at ``th`` (DAQP, from a cold start).
 
@@ -228,11 +245,45 @@ class _SequenceExplorer:
         another optimal active set of a degenerate point, whose region then
         duplicates one already built.
         """
-        p = self.prog
-        x, _, flag, info = self._qp(p.H, p.f + p.F @ th, p.G, p.w + p.S @ th, self.lower)
+        _, flag, lam = self.solve(th)
         if flag < 1:
             return None
-        return tuple(np.flatnonzero(info["lam"] > _LAMBDA_TOL).tolist())
+        return tuple(np.flatnonzero(lam > _LAMBDA_TOL).tolist())
+
+    def rows(self, active: tuple[int, ...]) -> tuple[int, NDArray[np.float64], NDArray[np.float64], int,
+                                                     NDArray[np.float64], NDArray[np.float64]]:
+        """:func:`~clutch_ros.mpc.affine.active_set_rows` through LAPACK (numpy): for when the compiled one fails."""
+        p = self.prog
+        act = list(active)
+        d = NTHETA
+        free = np.ones(p.G.shape[0], dtype=bool)
+        free[act] = False
+        inact = np.flatnonzero(free)
+        grad = self.grad
+        degenerate = (affine.DEGENERATE, np.empty((0, d)), np.empty(0), 0, np.empty((p.H.shape[0], d)), np.empty(p.H.shape[0]))
+        if act:
+            Q, R = np.linalg.qr(p.G[act].T, mode="complete")
+            k = len(act)
+            if k > Q.shape[0] or np.min(np.abs(np.diag(R[:k, :k]))) < 1e-10:
+                return degenerate
+            Q1, Q2, R1 = Q[:, :k], Q[:, k:], R[:k, :k]
+            zt = Q1 @ np.linalg.solve(R1.T, np.hstack([p.S[act], p.w[act][:, None]]))  # G_A z = w_A + S_A th
+            if Q2.shape[1]:
+                zt = zt - Q2 @ np.linalg.solve(Q2.T @ p.H @ Q2, Q2.T @ (p.H @ zt + grad))
+            lam = -np.linalg.solve(R1, Q1.T @ (p.H @ zt + grad))
+        else:
+            zt = -self.Hinv @ grad
+            lam = np.zeros((0, d + 1))
+        Z, z0 = zt[:, :d], zt[:, d]
+        # Region rows: -lam th <= lam0 ; (G_I Z - S_I) th <= w_I - G_I z0
+        A = np.vstack([-lam[:, :d], p.G[inact] @ Z - p.S[inact]])
+        b = np.concatenate([lam[:, d], p.w[inact] - p.G[inact] @ z0])
+        norms = np.linalg.norm(A, axis=1)
+        trivial = norms < 1e-10
+        if np.any(trivial & (b < -1e-9)):
+            return degenerate
+        A, b = A[~trivial] / norms[~trivial, None], b[~trivial] / norms[~trivial]
+        return affine.OK, np.vstack([A, self.fixed_A]), np.concatenate([b, self.fixed_b]), A.shape[0], Z, z0
 
     def region(self, active: tuple[int, ...], start: NDArray[np.float64] | None = None,
                source: tuple[CriticalRegion, int] | None = None) -> tuple[CriticalRegion | None, list[_Step]]:
@@ -241,77 +292,42 @@ class _SequenceExplorer:
         Also return the points just across its crossable facets (:class:`_Step`).
         """
         p = self.prog
-        Hinv = self.Hinv
-        act = list(active)
-        free = np.ones(p.G.shape[0], dtype=bool)
-        free[act] = False
-        inact = np.flatnonzero(free)
-        d = NTHETA
-        # Null-space solution of the KKT system, affine in th: columns [th | 1].
-        grad = self.grad
-        if act:
-            GA = p.G[act]
-            Q, R = np.linalg.qr(GA.T, mode="complete")
-            k = len(act)
-            if np.min(np.abs(np.diag(R[:k, :k]))) < 1e-10:
-                return None, []
-            Q1, Q2 = Q[:, :k], Q[:, k:]
-            rhs = np.hstack([p.S[act], p.w[act][:, None]])  # G_A z = w_A + S_A th
-            zp = Q1 @ np.linalg.solve(R[:k, :k].T, rhs)
-            if Q2.shape[1]:
-                Hr = Q2.T @ p.H @ Q2
-                y = -np.linalg.solve(Hr, Q2.T @ (p.H @ zp + grad))
-                zt = zp + Q2 @ y
-            else:
-                zt = zp
-            lam = -np.linalg.solve(R[:k, :k], Q1.T @ (p.H @ zt + grad))
-            L, l0 = lam[:, :d], lam[:, d]
-        else:
-            zt = -Hinv @ grad
-            L, l0 = np.zeros((0, d)), np.zeros(0)
-        Z, z0 = zt[:, :d], zt[:, d]
-        # Region rows: -L th <= l0 ; (G_I Z - S_I) th <= w_I - G_I z0
-        A_dual, b_dual = -L, l0
-        A_primal = p.G[inact] @ Z - p.S[inact]
-        b_primal = p.w[inact] - p.G[inact] @ z0
-        A = np.vstack([A_dual, A_primal])
-        b = np.concatenate([b_dual, b_primal])
-        norms = np.linalg.norm(A, axis=1)
-        trivial = norms < 1e-10
-        if np.any(trivial & (b < -1e-9)):
+        status, A, b, n_cross, Z, z0 = affine.active_set_rows(p.H, p.G, p.S, p.w, self.grad,
+                                                              np.array(active, dtype=np.int64), self.fixed_A, self.fixed_b)
+        if status == affine.FAILED:
+            status, A, b, n_cross, Z, z0 = self.rows(active)
+        if status != affine.OK:
             return None, []
-        A, b = A[~trivial] / norms[~trivial, None], b[~trivial] / norms[~trivial]
-        n_cross = A.shape[0]
-        A = np.vstack([A, self.fixed_A])
-        b = np.concatenate([b, self.fixed_b])
         facets = _facets(A, b, start)
         if facets is None:
             return None, []
         center, radius, lower, upper, keep, facet_points = facets
-        crossable = np.array([j < n_cross for j in keep], dtype=bool)
+        crossable = np.array(keep, dtype=np.int64) < n_cross
         A, b = A[keep], b[keep]
-        # Each facet's hyperplane rounded to 1e-6, and reversed: the key of the regions across it.
-        rounded = np.rint(np.column_stack([A, b]) * 1e6).astype(np.int64)
-        faces = [rounded[i].tobytes() if crossable[i] else b"" for i in range(len(keep))]
-        backs = [(-rounded[i]).tobytes() if crossable[i] else b"" for i in range(len(keep))]
+        # Each facet's hyperplane rounded to 1e-6, hashed: the key of the regions across it is its negative.
+        hashed = np.rint(np.column_stack([A, b]) * 1e6).astype(np.int64) @ _KEY_WEIGHTS
+        faces = np.where(crossable, hashed, 0).tolist()
+        backs = np.where(crossable, -hashed, 0).tolist()
         neighbours = [-1] * len(keep)
+        cross = np.flatnonzero(crossable)
         if source is not None:
             # The facet it was entered through leads back.
-            for i in np.flatnonzero(crossable).tolist():
-                if backs[i] == source[0].faces[source[1]]:
+            face = source[0].faces[source[1]]
+            for i in cross.tolist():
+                if backs[i] == face:
                     neighbours[i] = self.built[source[0].active]
-        points = [(facet_points[1 + i] + _STEP * A[i], i) for i in np.flatnonzero(crossable).tolist()]
+        points = facet_points[1 + cross] + _STEP * A[cross]
         Cq, cq = p.cost_quadratic, p.cost_linear
         # V(z, th) with z = Z th + z0: quadratic in th.
-        W = np.vstack([Z, np.eye(d)])
-        w0 = np.concatenate([z0, np.zeros(d)])
+        W = np.vstack([Z, np.eye(NTHETA)])
+        w0 = np.concatenate([z0, np.zeros(NTHETA)])
         Cth = W.T @ Cq @ W
         cth = W.T @ (Cq @ w0 + cq)
         c0 = float(0.5 * w0 @ Cq @ w0 + cq @ w0 + p.cost_constant)
         region = CriticalRegion(sequence=self.index, active=active, A=A, b=b, Z=Z, z0=z0, Cq=Cth, c=cth, c0=c0,
                                 center=center, radius=radius, lower=lower, upper=upper, points=facet_points,
                                 crossable=crossable, neighbours=neighbours, faces=faces, backs=backs)
-        return region, [_Step(point, i, region) for point, i in points]
+        return region, [_Step(points[j], i, region) for j, i in enumerate(cross.tolist())]
 
     def probe(self, region: CriticalRegion, rng: np.random.Generator, per_facet: int) -> list[_Step]:
         """Points just across each crossable facet, near extreme points of the facet.
@@ -404,7 +420,9 @@ class _Packed:
     ``A``, ``b``, with the bounding box ``boxes[r]`` (lower ends, then upper).
     ``ids[key]`` lists the regions with the hyperplane ``key`` among their
     crossable facets: their numbers, a copy of their boxes (so that a search
-    reads one block of memory) and the count. Every array doubles when it is full.
+    reads one block of memory), the count and the boxes around each
+    :data:`~clutch_ros.mpc.polytope.BLOCK` of them (NaN until first needed).
+    Every array doubles when it is full.
     """
 
     def __init__(self, d: int) -> None:
@@ -413,7 +431,7 @@ class _Packed:
         self.boxes = np.empty((1024, 2 * d))
         self.A = np.empty((16384, d))
         self.b = np.empty(16384)
-        self.ids: dict[bytes, list] = {}
+        self.ids: dict[int, list] = {}
 
     def add(self, region: CriticalRegion) -> None:
         r = self.count
@@ -433,30 +451,35 @@ class _Packed:
         for k in np.flatnonzero(region.crossable).tolist():
             entry = self.ids.get(region.faces[k])
             if entry is None:
-                entry = self.ids[region.faces[k]] = [np.empty(4, dtype=np.int64), np.empty((4, box.shape[0])), 0]
+                entry = self.ids[region.faces[k]] = [np.empty(4, dtype=np.int64), np.empty((4, box.shape[0])), 0,
+                                                     np.full((1, box.shape[0]), np.nan)]
             elif entry[2] == entry[0].shape[0]:
                 entry[0], entry[1] = _doubled(entry[0]), _doubled(entry[1])
+                if entry[0].shape[0] > BLOCK * entry[3].shape[0]:
+                    entry[3] = _doubled(entry[3], np.nan)
             entry[0][entry[2]] = r
             entry[1][entry[2]] = box
             entry[2] += 1
 
-    def holding(self, key: bytes, hint: int, th: NDArray[np.float64]) -> int:
+    def holding(self, key: int, hint: int, th: NDArray[np.float64]) -> int:
         """Region ``hint`` (-1: none), or one with hyperplane ``key``, that holds ``th`` by more than :data:`_INSIDE`; -1 if none.
 
         Only the :data:`_SEARCHED` regions added last with that hyperplane are
         searched: a longer search costs more than the QP it would save.
         """
-        ids, boxes, count = self.ids.get(key, _NO_IDS)
-        return int(first_holding(th, hint, self.boxes[max(hint, 0)], ids, boxes, max(count - _SEARCHED, 0), count,
+        ids, boxes, count, blocks = self.ids.get(key, _NO_IDS)
+        return int(first_holding(th, hint, self.boxes[max(hint, 0)], ids, boxes, blocks, max(count - _SEARCHED, 0), count,
                                  self.offsets, self.A, self.b, _INSIDE))
 
 
-_NO_IDS = (np.empty(0, dtype=np.int64), np.empty((0, 0)), 0)
+_NO_IDS = (np.empty(0, dtype=np.int64), np.empty((0, 0)), 0, np.empty((0, 0)))
 
 
-def _doubled(x: NDArray) -> NDArray:
+def _doubled(x: NDArray, fill: float | None = None) -> NDArray:
     out = np.empty((2 * x.shape[0],) + x.shape[1:], dtype=x.dtype)
     out[:x.shape[0]] = x
+    if fill is not None:
+        out[x.shape[0]:] = fill
     return out
 
 

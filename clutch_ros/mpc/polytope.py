@@ -47,6 +47,8 @@ _DUAL = 1e-10
 _REFACTOR = 20
 _MAXIT = 400
 _REACH = 1e-7
+BLOCK = 64
+"""Entries per block of :func:`first_holding`'s lists."""
 
 
 def _slacks(A, b, x, s):  # type: ignore[no-untyped-def]
@@ -520,22 +522,46 @@ def facet_probes(A, b, rows, inside, directions, share, step):  # type: ignore[n
     return out, ok
 
 
-def first_holding(th, first, first_box, ids, boxes, start, count, offsets, A, b, margin):  # type: ignore[no-untyped-def]
+def first_holding(th, first, first_box, ids, boxes, blocks, start, count, offsets, A, b, margin):  # type: ignore[no-untyped-def]
     """A region that holds ``th`` with every row slack above ``margin``: ``first``, else the last such of ``ids[start:count]``; -1 if none.
 
     Region ``r`` is rows ``offsets[r]:offsets[r + 1]`` of ``A x <= b``. Its
     bounding box (lower ends, then upper ends: ``first_box`` for ``first``,
     ``boxes[t]`` for ``ids[t]``) is tested first. ``first`` (-1 for none) is the
     likeliest; the list runs from its last id back, since the regions built
-    last lie nearest to the point being explored.
+    last lie nearest to the point being explored. ``blocks[j]`` is the box
+    around the boxes ``j * BLOCK`` to ``(j + 1) * BLOCK - 1``, NaN until the
+    block is full and first searched: a block whose box misses ``th`` is
+    passed over whole.
     """
     if first >= 0 and _in_box(th, first_box) and _holding(th, first, offsets, A, b, margin):
         return first
-    for t in range(count - 1, start - 1, -1):
-        r = ids[t]
-        if r != first and _in_box(th, boxes[t]) and _holding(th, r, offsets, A, b, margin):
-            return r
+    t = count - 1
+    while t >= start:
+        j = t // BLOCK
+        low = j * BLOCK
+        if low + BLOCK <= count:
+            if np.isnan(blocks[j, 0]):
+                _union(boxes, low, low + BLOCK, blocks[j])
+            if not _in_box(th, blocks[j]):
+                t = low - 1
+                continue
+        for u in range(t, max(low, start) - 1, -1):
+            r = ids[u]
+            if r != first and _in_box(th, boxes[u]) and _holding(th, r, offsets, A, b, margin):
+                return r
+        t = low - 1
     return -1
+
+
+def _union(boxes, low, high, out):  # type: ignore[no-untyped-def]
+    d = boxes.shape[1] // 2
+    for q in range(d):
+        lo, hi = boxes[low, q], boxes[low, d + q]
+        for t in range(low + 1, high):
+            lo = min(lo, boxes[t, q])
+            hi = max(hi, boxes[t, d + q])
+        out[q], out[d + q] = lo, hi
 
 
 def _in_box(th, box):  # type: ignore[no-untyped-def]
@@ -576,4 +602,5 @@ if numba is not None:
     facet_probes = numba.njit(cache=True)(facet_probes)
     _in_box = numba.njit(cache=True)(_in_box)
     _holding = numba.njit(cache=True)(_holding)
+    _union = numba.njit(cache=True)(_union)
     first_holding = numba.njit(cache=True)(first_holding)
