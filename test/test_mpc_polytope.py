@@ -7,7 +7,7 @@ import pytest
 from scipy.optimize import linprog
 
 from clutch_ros.mpc import mpqp
-from clutch_ros.mpc.polytope import BLOCK, OK, facet_extreme, facet_probes, first_holding, region_facets
+from clutch_ros.mpc.polytope import BLOCK, OK, distinct_rows, facet_extreme, facet_probes, first_holding, region_facets
 
 D = 7
 FREE = [(None, None)] * D
@@ -250,3 +250,22 @@ def test_first_holding_tries_the_hint_first_and_keeps_the_margin() -> None:
     blocks = np.full((1, 2 * D), np.nan)
     assert first_holding(edge, -1, boxes[0], ids, boxes, blocks, 0, 1, packed.offsets, packed.A, packed.b, 1e-7) == -1
     assert first_holding(edge, -1, boxes[0], ids, boxes, blocks, 0, 1, packed.offsets, packed.A, packed.b, -1e-7) == r
+
+
+def test_distinct_rows_drop_the_later_copies() -> None:
+    """Copies (to within the tolerance) of an earlier row go, the first stays, and so does the order."""
+    rng = np.random.default_rng(8)
+    A, b = _polytope(rng, 30)
+    copies = np.array([3, 3, 17, 40, 2])  # row 3 thrice; 40 is a box row
+    noisy_A = A[copies] + rng.uniform(-1e-13, 1e-13, (copies.shape[0], D))
+    near_A = A[7] + 1e-6  # not a copy
+    stacked_A = np.vstack([A[:25], noisy_A[:3], A[25:], noisy_A[3:], near_A[None, :]])
+    stacked_b = np.concatenate([b[:25], b[copies[:3]], b[25:], b[copies[3:]], [b[7]]])
+    crossing = 28  # the first 25 rows and the 3 copies among them
+    out_A, out_b, out_crossing = distinct_rows(stacked_A, stacked_b, crossing, 1e-9)
+    expected = np.concatenate([np.arange(25), np.arange(28, stacked_A.shape[0] - 3), [stacked_A.shape[0] - 1]])
+    assert np.array_equal(out_A, stacked_A[expected]) and np.array_equal(out_b, stacked_b[expected])
+    assert out_crossing == 25
+    # Nothing repeats: the rows come back as they were.
+    same_A, same_b, same_crossing = distinct_rows(A, b, 30, 1e-9)
+    assert np.array_equal(same_A, A) and np.array_equal(same_b, b) and same_crossing == 30

@@ -40,7 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from . import affine
-from .polytope import BLOCK, OK, facet_probes, first_holding, region_facets
+from .polytope import BLOCK, OK, distinct_rows, facet_probes, first_holding, region_facets
 from .problem import NTHETA, SequenceProgram
 
 __all__ = ["CriticalRegion", "explore_sequence", "chebyshev_ball"]
@@ -54,6 +54,7 @@ _JITTER = 1e-4
 _RETRIES = 2
 _INSIDE = 1e-7
 _SEARCHED = 4096
+_DISTINCT = 1e-9
 _KEY_WEIGHTS = np.random.default_rng(20261215).integers(1, 2**62, NTHETA + 1) | 1
 
 
@@ -298,6 +299,7 @@ class _SequenceExplorer:
             status, A, b, n_cross, Z, z0 = self.rows(active)
         if status != affine.OK:
             return None, []
+        A, b, n_cross = distinct_rows(A, b, n_cross, _DISTINCT)
         facets = _facets(A, b, start)
         if facets is None:
             return None, []

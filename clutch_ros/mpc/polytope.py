@@ -35,7 +35,7 @@ try:
 except ImportError:  # pragma: no cover - numba is a pinned dependency
     numba = None
 
-__all__ = ["region_facets", "facet_extreme", "facet_probes", "first_holding", "OK"]
+__all__ = ["region_facets", "facet_extreme", "facet_probes", "first_holding", "distinct_rows", "OK"]
 
 OK = 1
 """Status of a routine that converged."""
@@ -503,6 +503,67 @@ def facet_extreme(A, b, k, inside, direction):  # type: ignore[no-untyped-def]
     return inside + N @ y, ok
 
 
+def distinct_rows(A, b, crossing, tol):  # type: ignore[no-untyped-def]
+    """``A x <= b`` without the rows that repeat an earlier one to within ``tol`` (unit rows), and the new ``crossing``.
+
+    The rows of a critical region can repeat (two constraints of the
+    program meet the same hyperplane); every copy costs the LPs a ratio test
+    and, as a facet, a step across it. Rows are sorted by their values
+    rounded to ``tol``, so only neighbours in that order are compared; of
+    the copies the first is kept, and so is the order of what is kept.
+    ``crossing`` counts the leading rows that came from the program.
+    """
+    m, n = A.shape
+    scale = 1.0 / tol
+    key = np.empty(m, dtype=np.int64)
+    for i in range(m):
+        if abs(b[i]) * scale > 1e15:
+            key[i] = i  # too large to round: left alone
+            continue
+        h = np.int64(0)
+        for q in range(n):
+            h = h * np.int64(1000003) + np.int64(np.rint(A[i, q] * scale))
+        key[i] = h * np.int64(1000003) + np.int64(np.rint(b[i] * scale))
+    order = np.argsort(key, kind="mergesort")
+    keep = np.ones(m, dtype=np.bool_)
+    start = 0
+    for j in range(1, m + 1):
+        if j < m and key[order[j]] == key[order[start]]:
+            continue
+        # order[start:j] share a key: drop each that repeats an earlier kept one.
+        for u in range(start, j):
+            i = order[u]
+            for v in range(start, j):
+                k = order[v]
+                if k < i and keep[k] and abs(b[k] - b[i]) <= tol and _close(A[k], A[i], tol):
+                    keep[i] = False
+                    break
+        start = j
+    count = 0
+    cross = 0
+    for i in range(m):
+        if keep[i]:
+            count += 1
+            if i < crossing:
+                cross += 1
+    out_A = np.empty((count, n))
+    out_b = np.empty(count)
+    t = 0
+    for i in range(m):
+        if keep[i]:
+            out_A[t] = A[i]
+            out_b[t] = b[i]
+            t += 1
+    return out_A, out_b, cross
+
+
+def _close(x, y, tol):  # type: ignore[no-untyped-def]
+    for q in range(x.shape[0]):
+        if abs(x[q] - y[q]) > tol:
+            return False
+    return True
+
+
 def facet_probes(A, b, rows, inside, directions, share, step):  # type: ignore[no-untyped-def]
     """One point just across each facet ``rows[j]``, ``share`` of the way from an extreme point to ``inside[j]``.
 
@@ -600,6 +661,8 @@ if numba is not None:
     region_facets = numba.njit(cache=True)(region_facets)
     facet_extreme = numba.njit(cache=True)(facet_extreme)
     facet_probes = numba.njit(cache=True)(facet_probes)
+    _close = numba.njit(cache=True)(_close)
+    distinct_rows = numba.njit(cache=True)(distinct_rows)
     _in_box = numba.njit(cache=True)(_in_box)
     _holding = numba.njit(cache=True)(_holding)
     _union = numba.njit(cache=True)(_union)
