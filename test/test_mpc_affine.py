@@ -20,7 +20,7 @@ def explorers() -> list[_SequenceExplorer]:
 
 def _rows(ex: _SequenceExplorer, active: tuple[int, ...]) -> tuple:
     p = ex.prog
-    return affine.active_set_rows(p.H, p.G, p.S, p.w, ex.grad, np.array(active, dtype=np.int64), ex.fixed_A, ex.fixed_b)
+    return affine.active_set_rows(p.H, p.G, ex.rhs, ex.grad, np.array(active, dtype=np.int64), ex.fixed_A, ex.fixed_b)
 
 
 def _optimal_sets(ex: _SequenceExplorer, count: int, seed: int) -> list[tuple[np.ndarray, tuple[int, ...]]]:
@@ -109,11 +109,12 @@ def test_a_row_that_never_holds_is_degenerate() -> None:
     grad[0, d] = -2.0  # the multiplier of row 0 is then 1
     box_A, box_b = np.vstack([np.eye(d), -np.eye(d)]), np.ones(2 * d)
     active = np.array([0], dtype=np.int64)
-    status, A, b, crossing, Z, z0 = affine.active_set_rows(H, G, S, np.array([1.0, 1.0]), grad, active, box_A, box_b)
+    status, A, b, crossing, Z, z0 = affine.active_set_rows(H, G, np.column_stack([S, [1.0, 1.0]]), grad, active,
+                                                           box_A, box_b)
     assert status == affine.OK
     assert crossing == 0 and A.shape[0] == 2 * d  # the multiplier and the other bound do not depend on th
     assert np.allclose(z0, [1.0, 0.0]) and np.all(Z == 0.0)
-    status = affine.active_set_rows(H, G, S, np.array([1.0, -2.0]), grad, active, box_A, box_b)[0]
+    status = affine.active_set_rows(H, G, np.column_stack([S, [1.0, -2.0]]), grad, active, box_A, box_b)[0]
     assert status == affine.DEGENERATE
 
 
@@ -124,9 +125,8 @@ def test_a_failed_compiled_solve_falls_back_to_lapack(explorers: list[_SequenceE
     expected, _ = ex.region(active, th)
     assert expected is not None
 
-    def failed(H, G, S, w, grad, act, fixed_A, fixed_b):  # type: ignore[no-untyped-def]
-        d = S.shape[1]
-        return affine.FAILED, np.empty((0, d)), np.empty(0), 0, np.empty((H.shape[0], d)), np.empty(H.shape[0])
+    def failed(H, G, rhs, grad, act, fixed_A, fixed_b):  # type: ignore[no-untyped-def]
+        return affine.no_region(affine.FAILED, H.shape[0], rhs.shape[1] - 1)
 
     monkeypatch.setattr(affine, "active_set_rows", failed)
     region, steps = ex.region(active, th)

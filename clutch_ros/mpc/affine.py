@@ -25,7 +25,7 @@ try:
 except ImportError:  # pragma: no cover - numba is a pinned dependency
     numba = None
 
-__all__ = ["active_set_rows", "OK", "DEGENERATE", "FAILED"]
+__all__ = ["active_set_rows", "no_region", "OK", "DEGENERATE", "FAILED"]
 
 OK = 1
 """The region's rows were found."""
@@ -94,92 +94,93 @@ def _orthogonal_factor(V, tau, n):  # type: ignore[no-untyped-def]
     return Q
 
 
-def _cholesky_solve(M, X):  # type: ignore[no-untyped-def]
-    """``M^{-1} X`` for a symmetric positive definite ``M``; False if a pivot is not positive."""
-    p = M.shape[0]
-    L = np.zeros((p, p))
-    for j in range(p):
-        v = M[j, j]
-        for q in range(j):
-            v -= L[j, q] * L[j, q]
-        if v <= 0.0:
-            return X, False
-        L[j, j] = np.sqrt(v)
-        for i in range(j + 1, p):
-            v = M[i, j]
-            for q in range(j):
-                v -= L[i, q] * L[j, q]
-            L[i, j] = v / L[j, j]
+def _upper_solve(U, X):  # type: ignore[no-untyped-def]
+    """``U^{-1} X`` by back substitution; ``U`` is read only in its upper triangle, over ``X``'s rows."""
+    p = X.shape[0]
+    Y = X.copy()
+    for c in range(X.shape[1]):
+        for i in range(p - 1, -1, -1):
+            v = Y[i, c]
+            for q in range(i + 1, p):
+                v -= U[i, q] * Y[q, c]
+            Y[i, c] = v / U[i, i]
+    return Y
+
+
+def _upper_transposed_solve(U, X):  # type: ignore[no-untyped-def]
+    """``U^{-T} X`` by forward substitution; ``U`` is read only in its upper triangle, over ``X``'s rows."""
+    p = X.shape[0]
     Y = X.copy()
     for c in range(X.shape[1]):
         for i in range(p):
             v = Y[i, c]
             for q in range(i):
-                v -= L[i, q] * Y[q, c]
-            Y[i, c] = v / L[i, i]
-        for i in range(p - 1, -1, -1):
-            v = Y[i, c]
-            for q in range(i + 1, p):
-                v -= L[q, i] * Y[q, c]
-            Y[i, c] = v / L[i, i]
-    return Y, True
+                v -= U[q, i] * Y[q, c]
+            Y[i, c] = v / U[i, i]
+    return Y
 
 
-def active_set_rows(H, G, S, w, grad, active, fixed_A, fixed_b):  # type: ignore[no-untyped-def]
+def _cholesky_solve(M, X):  # type: ignore[no-untyped-def]
+    """``M^{-1} X`` for a symmetric positive definite ``M = U'U``; False if a pivot is not positive."""
+    p = M.shape[0]
+    U = np.zeros((p, p))
+    for j in range(p):
+        v = M[j, j]
+        for q in range(j):
+            v -= U[q, j] * U[q, j]
+        if v <= 0.0:
+            return X, False
+        U[j, j] = np.sqrt(v)
+        for i in range(j + 1, p):
+            v = M[i, j]
+            for q in range(j):
+                v -= U[q, i] * U[q, j]
+            U[j, i] = v / U[j, j]
+    return _upper_solve(U, _upper_transposed_solve(U, X)), True
+
+
+def no_region(status, n, d):  # type: ignore[no-untyped-def]
+    """What :func:`active_set_rows` returns with ``status`` and no region (``n`` variables, ``d`` parameters)."""
+    return status, np.empty((0, d)), np.empty(0), 0, np.empty((n, d)), np.empty(n)
+
+
+def active_set_rows(H, G, rhs, grad, active, fixed_A, fixed_b):  # type: ignore[no-untyped-def]
     """The optimiser of ``active`` and its critical region's rows, unit length, then ``fixed_A x <= fixed_b``.
 
-    Returns ``(status, A, b, crossing, Z, z0)``: the region ``A th <= b``, of
+    The program is the module's, with ``rhs = [S | w]`` and ``grad`` in the
+    columns ``[th | 1]``. Returns ``(status, A, b, crossing, Z, z0)``: the region ``A th <= b``, of
     which the first ``crossing`` rows come from the program (the multipliers,
     then the inactive rows) and the rest are the fixed rows; the optimiser
     ``z = Z th + z0``. Rows that do not depend on ``th`` are dropped, unless
     one of them can never hold (then the status is :data:`DEGENERATE`).
     """
     m, n = G.shape
-    d = S.shape[1]
+    d = rhs.shape[1] - 1
     k = active.shape[0]
     free = np.ones(m, dtype=np.bool_)
     for j in range(k):
         free[active[j]] = False
     B = np.empty((n, k))
-    rhs = np.empty((k, d + 1))
+    fixing = np.empty((k, d + 1))  # G_act z = w_act + S_act th
     for j in range(k):
         r = active[j]
         for i in range(n):
             B[i, j] = G[r, i]
-        for q in range(d):
-            rhs[j, q] = S[r, q]
-        rhs[j, d] = w[r]
+        fixing[j] = rhs[r]
     V, tau, full_rank = _householder(B)
     if not full_rank:
-        return DEGENERATE, np.empty((0, d)), np.empty(0), 0, np.empty((n, d)), np.empty(n)
+        return no_region(DEGENERATE, n, d)
     Q = _orthogonal_factor(V, tau, n)
-    # zp = Q1 R^{-T} rhs: forward substitution with R' (lower triangular).
-    X = rhs.copy()
-    for c in range(d + 1):
-        for i in range(k):
-            v = X[i, c]
-            for q in range(i):
-                v -= B[q, i] * X[q, c]
-            X[i, c] = v / B[i, i]
-    z = np.ascontiguousarray(Q[:, :k]) @ X if k else np.zeros((n, d + 1))
-    free_dims = n - k
-    if free_dims:
+    # R is the upper triangle of B[:k, :k]; zp = Q1 R^{-T} [S_act | w_act].
+    z = np.ascontiguousarray(Q[:, :k]) @ _upper_transposed_solve(B, fixing) if k else np.zeros((n, d + 1))
+    if n > k:
         Q2 = np.ascontiguousarray(Q[:, k:])
-        Hr = Q2.T @ (H @ Q2)
-        y, ok = _cholesky_solve(Hr, -(Q2.T @ (H @ z + grad)))
+        y, ok = _cholesky_solve(Q2.T @ (H @ Q2), -(Q2.T @ (H @ z + grad)))
         if not ok:
-            return FAILED, np.empty((0, d)), np.empty(0), 0, np.empty((n, d)), np.empty(n)
+            return no_region(FAILED, n, d)
         z = z + Q2 @ y
-    # lam = -R^{-1} Q1' (H z + grad): back substitution.
-    lam = np.zeros((k, d + 1))
-    if k:
-        lam = -(np.ascontiguousarray(Q[:, :k]).T @ (H @ z + grad))
-        for c in range(d + 1):
-            for i in range(k - 1, -1, -1):
-                v = lam[i, c]
-                for q in range(i + 1, k):
-                    v -= B[i, q] * lam[q, c]
-                lam[i, c] = v / B[i, i]
+    # lam = -R^{-1} Q1' (H z + grad)
+    lam = _upper_solve(B, -(np.ascontiguousarray(Q[:, :k]).T @ (H @ z + grad))) if k else np.zeros((0, d + 1))
     fixed = fixed_A.shape[0]
     A = np.empty((m + fixed, d))
     b = np.empty(m + fixed)
@@ -191,22 +192,22 @@ def active_set_rows(H, G, S, w, grad, active, fixed_A, fixed_b):  # type: ignore
             row[q] = -lam[t, q]
         rows = _append(A, b, rows, row, lam[t, d])
         if rows < 0:
-            return DEGENERATE, np.empty((0, d)), np.empty(0), 0, np.empty((n, d)), np.empty(n)
+            return no_region(DEGENERATE, n, d)
     for i in range(m):
         if not free[i]:
             continue
         # (G_i Z - S_i) th <= w_i - G_i z0
         for q in range(d):
-            v = -S[i, q]
+            v = -rhs[i, q]
             for p in range(n):
                 v += G[i, p] * z[p, q]
             row[q] = v
-        v = w[i]
+        v = rhs[i, d]
         for p in range(n):
             v -= G[i, p] * z[p, d]
         rows = _append(A, b, rows, row, v)
         if rows < 0:
-            return DEGENERATE, np.empty((0, d)), np.empty(0), 0, np.empty((n, d)), np.empty(n)
+            return no_region(DEGENERATE, n, d)
     crossing = rows
     for i in range(fixed):
         A[rows] = fixed_A[i]
@@ -232,6 +233,9 @@ def _append(A, b, rows, row, rhs):  # type: ignore[no-untyped-def]
 if numba is not None:
     _householder = numba.njit(cache=True)(_householder)
     _orthogonal_factor = numba.njit(cache=True)(_orthogonal_factor)
+    _upper_solve = numba.njit(cache=True)(_upper_solve)
+    _upper_transposed_solve = numba.njit(cache=True)(_upper_transposed_solve)
     _cholesky_solve = numba.njit(cache=True)(_cholesky_solve)
+    no_region = numba.njit(cache=True)(no_region)
     _append = numba.njit(cache=True)(_append)
     active_set_rows = numba.njit(cache=True)(active_set_rows)

@@ -204,7 +204,6 @@ class _SequenceExplorer:
         self.index = index
         self.Hinv = np.linalg.inv(prog.H)
         self.grad = np.hstack([prog.F, prog.f[:, None]])  # the QP's linear term f + F th, columns [th | 1]
-        self.G = prog.G
         d = NTHETA
         box_A = np.vstack([np.eye(d), -np.eye(d)])
         box_b = np.ones(2 * d)
@@ -221,7 +220,7 @@ class _SequenceExplorer:
                                  self._cold)
         if flag < 0:
             raise RuntimeError(f"DAQP set-up of mode sequence {index} failed (exit flag {flag})")
-        self.bounds = np.hstack([prog.S, prog.w[:, None]])  # the QP's bounds w + S th, columns [th | 1]
+        self.rhs = np.hstack([prog.S, prog.w[:, None]])  # the right-hand side w + S th of G z <= ..., columns [th | 1]
         self.seen: set[tuple[int, ...]] = set()
         self.built: dict[tuple[int, ...], int] = {}  # active set -> index in regions
         self.packed = _Packed(d)
@@ -235,7 +234,7 @@ class _SequenceExplorer:
     def solve(self, th: NDArray[np.float64]) -> tuple[NDArray[np.float64], int, NDArray[np.float64]]:
         """DAQP's minimiser, exit flag and multipliers at ``th``, from a cold start (no constraint marked active)."""
         point = np.append(th, 1.0)
-        self._qp.update(f=self.grad @ point, bupper=self.bounds @ point, sense=self._cold)
+        self._qp.update(f=self.grad @ point, bupper=self.rhs @ point, sense=self._cold)
         x, _, flag, info = self._qp.solve()
         return x, flag, info["lam"]
 
@@ -261,14 +260,14 @@ class _SequenceExplorer:
         free[act] = False
         inact = np.flatnonzero(free)
         grad = self.grad
-        degenerate = (affine.DEGENERATE, np.empty((0, d)), np.empty(0), 0, np.empty((p.H.shape[0], d)), np.empty(p.H.shape[0]))
+        degenerate = affine.no_region(affine.DEGENERATE, p.H.shape[0], d)
         if act:
             Q, R = np.linalg.qr(p.G[act].T, mode="complete")
             k = len(act)
             if k > Q.shape[0] or np.min(np.abs(np.diag(R[:k, :k]))) < 1e-10:
                 return degenerate
             Q1, Q2, R1 = Q[:, :k], Q[:, k:], R[:k, :k]
-            zt = Q1 @ np.linalg.solve(R1.T, np.hstack([p.S[act], p.w[act][:, None]]))  # G_A z = w_A + S_A th
+            zt = Q1 @ np.linalg.solve(R1.T, self.rhs[act])  # G_A z = w_A + S_A th
             if Q2.shape[1]:
                 zt = zt - Q2 @ np.linalg.solve(Q2.T @ p.H @ Q2, Q2.T @ (p.H @ zt + grad))
             lam = -np.linalg.solve(R1, Q1.T @ (p.H @ zt + grad))
@@ -293,7 +292,7 @@ class _SequenceExplorer:
         Also return the points just across its crossable facets (:class:`_Step`).
         """
         p = self.prog
-        status, A, b, n_cross, Z, z0 = affine.active_set_rows(p.H, p.G, p.S, p.w, self.grad,
+        status, A, b, n_cross, Z, z0 = affine.active_set_rows(p.H, p.G, self.rhs, self.grad,
                                                               np.array(active, dtype=np.int64), self.fixed_A, self.fixed_b)
         if status == affine.FAILED:
             status, A, b, n_cross, Z, z0 = self.rows(active)
