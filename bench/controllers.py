@@ -33,11 +33,11 @@ if str(ROOT) not in sys.path:  # run as a script from a checkout
     sys.path.insert(0, str(ROOT))
 
 from clutch_ros.control.base import make_controller  # noqa: E402
+from clutch_ros.control.reference import ReferenceGenerator  # noqa: E402
 from clutch_ros.control.supervisor import ControllerParams, Supervisor  # noqa: E402
-from clutch_ros.driveline import Driveline  # noqa: E402
-from clutch_ros.params import DrivelineParams  # noqa: E402
-from clutch_ros.reference import ReferenceGenerator  # noqa: E402
-from clutch_ros.signals import Measurement, ReferenceSample  # noqa: E402
+from clutch_ros.core.params import DrivelineParams  # noqa: E402
+from clutch_ros.core.signals import Measurement, ReferenceSample  # noqa: E402
+from clutch_ros.plant.driveline import Driveline  # noqa: E402
 
 RESULTS = ROOT / "bench" / "results" / "controllers.json"
 LAUNCH_DURATION = 3.0  # s

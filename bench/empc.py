@@ -32,14 +32,15 @@ from pathlib import Path
 
 import numpy as np
 
-from clutch_ros.control.empc import design_config, launch
+from clutch_ros.analysis.sim import mpc_launch as launch
+from clutch_ros.control.empc import design_config
+from clutch_ros.core.params import DrivelineParams
 from clutch_ros.mpc.build import build_partition
 from clutch_ros.mpc.kernel import TreeLocator
 from clutch_ros.mpc.locate import ValueLocator
 from clutch_ros.mpc.online import OnlineSolver, pick_cheapest
 from clutch_ros.mpc.partition import SOLVER_VERSION, Partition, load_partition, save_partition
 from clutch_ros.mpc.problem import MpcProblem
-from clutch_ros.params import DrivelineParams
 
 
 def parameter_points(problem: MpcProblem, count: int, seed: int) -> tuple[np.ndarray, np.ndarray]:

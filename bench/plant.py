@@ -37,8 +37,8 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:  # run as a script from a checkout
     sys.path.insert(0, str(ROOT))
 
-from clutch_ros.driveline import Driveline, DrivelineBatch, open_loop_profile  # noqa: E402
-from clutch_ros.params import DrivelineParams  # noqa: E402
+from clutch_ros.core.params import DrivelineParams  # noqa: E402
+from clutch_ros.plant.driveline import Driveline, DrivelineBatch, open_loop_profile  # noqa: E402
 
 RESULTS = ROOT / "bench" / "results" / "plant.json"
 LAUNCH_DURATION = 3.0  # s
@@ -170,7 +170,7 @@ def section_node(*, runs: int = 20, seconds: float = 60.0) -> dict[str, Any]:
     from diagnostic_msgs.msg import DiagnosticArray
     from sensor_msgs.msg import JointState
 
-    from clutch_ros.nodes.messages import DATA_QOS
+    from clutch_ros.ros.messages import DATA_QOS
 
     rclpy.init()
     probe = rclpy.create_node("bench_plant_probe")

@@ -121,7 +121,7 @@ def echo_main() -> int:
     from rclpy.executors import ExternalShutdownException
     from sensor_msgs.msg import JointState
 
-    from clutch_ros.nodes.messages import DATA_QOS
+    from clutch_ros.ros.messages import DATA_QOS
 
     rclpy.init()
     node = rclpy.create_node("bench_echo")
@@ -220,8 +220,8 @@ def soak(env: dict[str, str], controller: str, seconds: float, warmup: float = 1
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import JointState
 
-    from clutch_ros.nodes.messages import DATA_QOS, received_wall_ns, stamp_ns
-    from clutch_ros.params import PlantNodeParams
+    from clutch_ros.core.params import PlantNodeParams
+    from clutch_ros.ros.messages import DATA_QOS, received_wall_ns, stamp_ns
 
     log_dir = Path(tempfile.mkdtemp(prefix="clutch_ros_bench_"))
     procs = Procs(env, log_dir)

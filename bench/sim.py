@@ -5,11 +5,11 @@
 Figures (medians where repeated):
 
 * one 3 s closed-loop launch (plant, reference, supervised controller and the
-  trace, as :func:`clutch_ros.sim.simulate` runs it), wall time and multiple of
+  trace, as :func:`clutch_ros.analysis.sim.simulate` runs it), wall time and multiple of
   real time, per strategy that can be built here, with a split into plant
   steps, supervised controller steps and the rest;
 * a sweep of ``--launches`` launches (uniform random mu in 0.1..0.5, metrics of
-  each) on ``--jobs`` processes through :func:`clutch_ros.sweep.run_study`:
+  each) on ``--jobs`` processes through :func:`clutch_ros.analysis.sweep.run_study`:
   wall time and launches per minute, and the processor time the launches took,
   which divided by the processes is the wall time the sweep needs when its
   cores are not shared.
@@ -39,12 +39,12 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from clutch_ros.analysis.sim import simulate  # noqa: E402
+from clutch_ros.analysis.sweep import Study, run_study  # noqa: E402
 from clutch_ros.control.base import strategy_names  # noqa: E402
-from clutch_ros.driveline import Driveline  # noqa: E402
-from clutch_ros.params import DrivelineParams  # noqa: E402
-from clutch_ros.signals import Command  # noqa: E402
-from clutch_ros.sim import simulate  # noqa: E402
-from clutch_ros.sweep import Study, run_study  # noqa: E402
+from clutch_ros.core.params import DrivelineParams  # noqa: E402
+from clutch_ros.core.signals import Command  # noqa: E402
+from clutch_ros.plant.driveline import Driveline  # noqa: E402
 
 DURATION = 3.0
 ROOT = Path(__file__).resolve().parents[1]

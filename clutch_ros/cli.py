@@ -14,18 +14,18 @@ from collections.abc import Sequence
 # command -> ("module:function", one-line help). Each function takes the
 # remaining arguments and returns an exit code.
 COMMANDS: dict[str, tuple[str, str]] = {
-    "plant": ("clutch_ros.nodes.plant:main", "driveline plant node"),
-    "controller": ("clutch_ros.nodes.controller:main", "launch controller node (strategy parameter)"),
-    "reference": ("clutch_ros.nodes.reference:main", "drive-shaft torque reference node"),
-    "recorder": ("clutch_ros.nodes.recorder:main", "MCAP recorder node"),
-    "launch": ("clutch_ros.launcher:main", "start plant, reference, controller and recorder; report the launch"),
-    "sim": ("clutch_ros.sim:main", "one headless launch on the core, no ROS"),
-    "sweep": ("clutch_ros.sweep:main", "a headless parameter study"),
-    "analyze": ("clutch_ros.analyze:main", "launch metrics and figures from MCAP bags"),
-    "replay": ("clutch_ros.replay:main", "republish a bag, or replay it against a controller"),
+    "plant": ("clutch_ros.ros.plant:main", "driveline plant node"),
+    "controller": ("clutch_ros.ros.controller:main", "launch controller node (strategy parameter)"),
+    "reference": ("clutch_ros.ros.reference:main", "drive-shaft torque reference node"),
+    "recorder": ("clutch_ros.ros.recorder:main", "MCAP recorder node"),
+    "launch": ("clutch_ros.ros.launcher:main", "start plant, reference, controller and recorder; report the launch"),
+    "sim": ("clutch_ros.analysis.sim:main", "one headless launch on the core, no ROS"),
+    "sweep": ("clutch_ros.analysis.sweep:main", "a headless parameter study"),
+    "analyze": ("clutch_ros.analysis.analyze:main", "launch metrics and figures from MCAP bags"),
+    "replay": ("clutch_ros.ros.replay:main", "republish a bag, or replay it against a controller"),
     "synthesize-pwlq": ("clutch_ros.control.pwlq_synthesis:main", "PWLQ gains by piecewise quadratic LMI synthesis"),
     "build-empc": ("clutch_ros.control.empc_build:main", "build the explicit MPC partition offline"),
-    "paper": ("clutch_ros.paper:main", "rerun the paper's experiments, figures and report"),
+    "paper": ("clutch_ros.experiments.paper.report:main", "rerun the paper's experiments, figures and report"),
 }
 
 

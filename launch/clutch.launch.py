@@ -12,20 +12,27 @@ import os
 import signal
 import sys
 
-from launch import LaunchDescription
-from launch.actions import (DeclareLaunchArgument, EmitEvent, ExecuteProcess, LogInfo, OpaqueFunction,
-                            RegisterEventHandler, TimerAction)
+from launch.actions import (
+    DeclareLaunchArgument,
+    EmitEvent,
+    ExecuteProcess,
+    LogInfo,
+    OpaqueFunction,
+    RegisterEventHandler,
+    TimerAction,
+)
 from launch.event_handlers import OnProcessExit
 from launch.events import Shutdown
-from launch.events.process import SignalProcess
 from launch.events.matchers import matches_action
+from launch.events.process import SignalProcess
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 from clutch_ros import __version__
 from clutch_ros.control.base import strategy_names
-from clutch_ros.launcher import LOCKSTEP_COMMAND_TIMEOUT
-from clutch_ros.params import RPM
+from clutch_ros.core.params import RPM
+from clutch_ros.ros.launcher import LOCKSTEP_COMMAND_TIMEOUT
+from launch import LaunchDescription
 
 ARGUMENTS = {
     "controller": ("pwlq", " | ".join(strategy_names() + ["open_loop"])
@@ -49,7 +56,7 @@ def _nodes(context):
     files = [value["params_file"]] if value["params_file"] else []
     mu = float(value["mu"]) if value["mu"] else None
     engine_rpm = float(value["engine_rpm"]) if value["engine_rpm"] else None
-    # The same parameters and run configuration as 'clutch_ros launch' (clutch_ros/launcher.py).
+    # The same parameters and run configuration as 'clutch_ros launch' (clutch_ros/ros/launcher.py).
     plant_params = {"mode": value["mode"], "duration": float(value["duration"]), "plant_model": value["plant"],
                     "open_loop": open_loop, "wait_for_subscribers": 1 if open_loop else 2}
     if value["mode"] == "lockstep":

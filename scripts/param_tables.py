@@ -8,12 +8,12 @@ import sys
 from pathlib import Path
 
 TABLES = [
-    ("plant: physics (also read by reference and controller as the nominal model)", "clutch_ros.params", "DrivelineParams"),
-    ("plant: node", "clutch_ros.params", "PlantNodeParams"),
+    ("plant: physics (also read by reference and controller as the nominal model)", "clutch_ros.core.params", "DrivelineParams"),
+    ("plant: node", "clutch_ros.core.params", "PlantNodeParams"),
     ("controller", "clutch_ros.control.supervisor", "ControllerParams"),
     ("controller: PI tuning (strategy pi)", "clutch_ros.control.pi", "PiParams"),
-    ("reference", "clutch_ros.reference", "ReferenceParams"),
-    ("recorder", "clutch_ros.nodes.recorder", "RecorderParams"),
+    ("reference", "clutch_ros.control.reference", "ReferenceParams"),
+    ("recorder", "clutch_ros.ros.recorder", "RecorderParams"),
 ]
 
 

@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from clutch_ros.analyze import main as analyze
+from clutch_ros.analysis.analyze import main as analyze
+from clutch_ros.analysis.metrics import launch_metrics
 from clutch_ros.bag import BagWriter, write_trace
-from clutch_ros.metrics import launch_metrics
-from clutch_ros.params import RPM
-from clutch_ros.topics import TOPICS
-from clutch_ros.trace import RunTrace
+from clutch_ros.core.params import RPM
+from clutch_ros.core.topics import TOPICS
+from clutch_ros.core.trace import RunTrace
 
 ENGINE = 1500 * RPM  # rad/s, held constant
 LOCK_TIME = 1.0  # s, clutch speed reaches the engine speed linearly

@@ -11,19 +11,19 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.parameter import Parameter
 
 from clutch_ros.control.pi import PiParams
+from clutch_ros.control.reference import ReferenceParams
 from clutch_ros.control.supervisor import ControllerParams
-from clutch_ros.nodes.runner import StartupError
-from clutch_ros.params import DrivelineParams, ParameterError, PlantNodeParams
-from clutch_ros.reference import ReferenceParams
+from clutch_ros.core.params import DrivelineParams, ParameterError, PlantNodeParams
+from clutch_ros.ros.runner import StartupError
 
 pytestmark = pytest.mark.ros
 
 
 def _node_classes() -> dict[str, tuple[type, list[type]]]:
-    from clutch_ros.nodes.controller import ControllerNode
-    from clutch_ros.nodes.plant import PlantNode
-    from clutch_ros.nodes.recorder import RecorderNode, RecorderParams
-    from clutch_ros.nodes.reference import ReferenceNode
+    from clutch_ros.ros.controller import ControllerNode
+    from clutch_ros.ros.plant import PlantNode
+    from clutch_ros.ros.recorder import RecorderNode, RecorderParams
+    from clutch_ros.ros.reference import ReferenceNode
 
     return {
         "plant": (PlantNode, [DrivelineParams, PlantNodeParams]),

@@ -7,9 +7,8 @@ from pathlib import Path
 import pytest
 import yaml
 from mcap.reader import make_reader
-from mcap.records import Chunk
+from mcap.records import Chunk, Message
 from mcap.stream_reader import StreamReader, breakup_chunk
-from mcap.records import Message
 
 from clutch_ros.bag import BagReader, BagWriteError, BagWriter, CorruptBagError, EmptyBagError
 from clutch_ros.bag.convert import encoder
@@ -156,7 +155,7 @@ def test_foxglove_layout_refers_to_recorded_topics_and_fields() -> None:
     import json
     import re
 
-    from clutch_ros.topics import JOINTS, TOPICS
+    from clutch_ros.core.topics import JOINTS, TOPICS
 
     layout = json.loads((Path(__file__).parents[1] / "config" / "foxglove_layout.json").read_text())
     panels = layout["configById"]

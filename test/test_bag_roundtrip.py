@@ -16,7 +16,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from clutch_ros.bag import BagReader, BagWriter, write_trace
 from clutch_ros.bag.convert import encoder
-from clutch_ros.topics import TOPICS
+from clutch_ros.core.topics import TOPICS
 
 pytestmark = pytest.mark.ros
 

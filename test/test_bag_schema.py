@@ -8,7 +8,7 @@ import pytest
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from clutch_ros.bag.schema import SEPARATOR, DefinitionNotFoundError, message_definition, share_directories, type_hash
-from clutch_ros.topics import TOPICS
+from clutch_ros.core.topics import TOPICS
 
 TYPES = sorted({t.type for t in TOPICS})
 

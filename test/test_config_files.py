@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from clutch_ros.params import DrivelineParams, ParameterError, PlantNodeParams, load_ros_params_file
+from clutch_ros.core.params import DrivelineParams, ParameterError, PlantNodeParams, load_ros_params_file
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"
 

@@ -13,13 +13,13 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
 from clutch_ros.control.base import strategy_names
-from clutch_ros.nodes import messages
+from clutch_ros.ros import messages
 
 pytestmark = pytest.mark.ros
 
 
 def test_unknown_strategy_is_refused_with_the_valid_names(ros_peer):
-    from clutch_ros.nodes.controller import ControllerNode
+    from clutch_ros.ros.controller import ControllerNode
 
     node = ControllerNode(context=ros_peer.context, parameter_overrides=[Parameter("strategy", value="pi")])
     try:
@@ -36,7 +36,7 @@ def test_unknown_strategy_is_refused_with_the_valid_names(ros_peer):
 
 
 def test_missing_controller_file_is_refused_and_the_previous_controller_kept(ros_peer, tmp_path):
-    from clutch_ros.nodes.controller import ControllerNode
+    from clutch_ros.ros.controller import ControllerNode
 
     node = ControllerNode(context=ros_peer.context, parameter_overrides=[Parameter("strategy", value="pi")])
     try:
@@ -102,7 +102,7 @@ class StackProbe:
 
 @pytest.mark.slow
 def test_live_switch_is_bumpless_logged_and_every_state_answered_once(nodes, ros_peer):
-    from clutch_ros.nodes.spinner import Spinner
+    from clutch_ros.ros.spinner import Spinner
 
     probe = StackProbe(ros_peer, switch_at_ns=600_000_000, strategy="pwlq")
     # Each wait of the probe takes every message that is ready, as the nodes' do.
@@ -155,7 +155,7 @@ def test_live_switch_is_bumpless_logged_and_every_state_answered_once(nodes, ros
 
 
 def test_pi_tuning_parameters_reach_the_controller_and_retune_it_live(ros_peer):
-    from clutch_ros.nodes.controller import ControllerNode
+    from clutch_ros.ros.controller import ControllerNode
 
     node = ControllerNode(context=ros_peer.context, parameter_overrides=[
         Parameter("strategy", value="pi"), Parameter("pi_speed_kp", value=3.0)])

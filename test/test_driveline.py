@@ -11,12 +11,21 @@ import pytest
 import yaml
 from scipy.integrate import solve_ivp
 
-from clutch_ros.driveline import (SLIP_NEGATIVE, SLIP_POSITIVE, STICK, CommandError, Driveline, PlantSample,
-                                  open_loop_profile, reduced_rhs, stuck_clutch_torque)
-from clutch_ros.driveline_base import engine_request, rate_limit
-from clutch_ros.driveline_reduced import RUNNING
-from clutch_ros.params import RPM, DrivelineParams, ParameterError
-from clutch_ros.signals import Command, Measurement
+from clutch_ros.core.params import RPM, DrivelineParams, ParameterError
+from clutch_ros.core.signals import Command, Measurement
+from clutch_ros.plant.base import engine_request, rate_limit
+from clutch_ros.plant.driveline import (
+    SLIP_NEGATIVE,
+    SLIP_POSITIVE,
+    STICK,
+    CommandError,
+    Driveline,
+    PlantSample,
+    open_loop_profile,
+    reduced_rhs,
+    stuck_clutch_torque,
+)
+from clutch_ros.plant.reduced import RUNNING
 
 LAUNCH_SAMPLES = 300  # 3 s
 
@@ -361,7 +370,7 @@ def test_engine_request_is_limited_and_lagged(request_torque):
 
 
 def test_precomputed_full_load_curve_matches_the_parameters():
-    from clutch_ros.driveline_base import TorqueLimit
+    from clutch_ros.plant.base import TorqueLimit
 
     for p in (DrivelineParams(), DrivelineParams(engine_curve_speed=(50.0, 120.0, 300.0),
                                                  engine_curve_factor=(0.5, 1.0, 0.8), engine_torque_max=210.0)):
@@ -530,7 +539,7 @@ def test_extended_vehicle_rolls_back_on_a_grade_with_the_clutch_open():
 # -- batch -----------------------------------------------------------------------------------
 
 def test_batch_agrees_with_scalar_launches():
-    from clutch_ros.driveline import DrivelineBatch
+    from clutch_ros.plant.driveline import DrivelineBatch
 
     plist = [DrivelineParams(), DrivelineParams(clutch_mu=0.17, static_friction_ratio=1.1),
              DrivelineParams(vehicle_mass=1500.0, grade=0.05), DrivelineParams(),
@@ -567,7 +576,7 @@ def test_batch_agrees_with_scalar_launches():
 
 
 def test_batch_rejects_bad_input():
-    from clutch_ros.driveline import DrivelineBatch
+    from clutch_ros.plant.driveline import DrivelineBatch
 
     with pytest.raises(ValueError, match="plant_model"):
         DrivelineBatch(DrivelineParams(plant_model="extended"), 3)

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import yaml
 
-from clutch_ros.analyze import read_trace
-from clutch_ros.params import DrivelineParams
-from clutch_ros.sim import StepDisturbance, simulate
+from clutch_ros.analysis.analyze import read_trace
+from clutch_ros.analysis.sim import StepDisturbance, simulate
+from clutch_ros.core.params import DrivelineParams
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 

@@ -4,8 +4,8 @@ import math
 
 import pytest
 
-from clutch_ros.failsafe import SAFE_COMMAND, CommandGuard, parse_command
-from clutch_ros.signals import Command
+from clutch_ros.control.failsafe import SAFE_COMMAND, CommandGuard, parse_command
+from clutch_ros.core.signals import Command
 
 MS = 1_000_000
 
@@ -54,7 +54,7 @@ def test_guard_counts_out_of_order_duplicate_future_and_garbage_commands():
 
 
 def test_stamp_filter_rejects_off_grid_old_and_far_stamps_and_tolerates_a_little_reordering():
-    from clutch_ros.failsafe import StampFilter
+    from clutch_ros.control.failsafe import StampFilter
 
     f = StampFilter(10 * MS, reorder_ns=10 * MS)
     assert f.check(0, now_ns=0) == ""

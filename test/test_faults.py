@@ -13,13 +13,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from diagnostic_msgs.msg import DiagnosticArray, KeyValue, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
 from clutch_ros.bag.reader import BagReader
-from clutch_ros.nodes import messages
+from clutch_ros.ros import messages
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from clutch_ros.feedforward import Feedforward
-from clutch_ros.params import DrivelineParams
-from clutch_ros.pwa import pwlq_model
-from clutch_ros.reference import ReferenceGenerator, ReferenceParams
-from clutch_ros.signals import ReferenceSample
+from clutch_ros.control.feedforward import Feedforward
+from clutch_ros.control.reference import ReferenceGenerator, ReferenceParams
+from clutch_ros.core.params import DrivelineParams
+from clutch_ros.core.signals import ReferenceSample
+from clutch_ros.plant.pwa import pwlq_model
 
 PLANTS = [DrivelineParams(), DrivelineParams(vehicle_mass=1600.0, shaft_stiffness=9000.0, engine_tau=0.05)]
 

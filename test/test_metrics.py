@@ -8,10 +8,18 @@ import math
 import numpy as np
 import pytest
 
-from clutch_ros.metrics import (EXTRA_KEYS, METRIC_KEYS, MetricsError, dissipated_energy, format_metrics_table, jerk,
-                                launch_metrics, lockup_index)
-from clutch_ros.params import RPM
-from clutch_ros.trace import RunTrace
+from clutch_ros.analysis.metrics import (
+    EXTRA_KEYS,
+    METRIC_KEYS,
+    MetricsError,
+    dissipated_energy,
+    format_metrics_table,
+    jerk,
+    launch_metrics,
+    lockup_index,
+)
+from clutch_ros.core.params import RPM
+from clutch_ros.core.trace import RunTrace
 
 DT = 0.01
 

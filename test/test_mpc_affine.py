@@ -6,10 +6,10 @@ import daqp
 import numpy as np
 import pytest
 
+from clutch_ros.core.params import DrivelineParams
 from clutch_ros.mpc import affine
 from clutch_ros.mpc.mpqp import _SequenceExplorer
 from clutch_ros.mpc.problem import EmpcConfig, MpcProblem
-from clutch_ros.params import DrivelineParams
 
 
 @pytest.fixture(scope="module")

@@ -10,13 +10,13 @@ import pytest
 
 from clutch_ros.control.empc import ExplicitMpcController, OnlineMpcController
 from clutch_ros.control.empc_build import main
+from clutch_ros.core.params import DrivelineParams
+from clutch_ros.core.signals import Measurement, ReferenceSample
 from clutch_ros.mpc.build import build_partition
 from clutch_ros.mpc.locate import PointLocator
 from clutch_ros.mpc.online import OnlineSolver
 from clutch_ros.mpc.partition import load_partition
 from clutch_ros.mpc.problem import EmpcConfig, MpcProblem
-from clutch_ros.params import DrivelineParams
-from clutch_ros.signals import Measurement, ReferenceSample
 
 
 def test_quadratic_cost_partition_matches_online() -> None:

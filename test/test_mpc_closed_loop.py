@@ -6,15 +6,15 @@ import numpy as np
 import pytest
 
 from clutch_ros.control.base import make_controller
+from clutch_ros.control.reference import ReferenceGenerator
 from clutch_ros.control.supervisor import ControllerParams, Supervisor
-from clutch_ros.driveline import Driveline
-from clutch_ros.params import DrivelineParams
-from clutch_ros.reference import ReferenceGenerator
-from clutch_ros.signals import Command
+from clutch_ros.core.params import DrivelineParams
+from clutch_ros.core.signals import Command
+from clutch_ros.plant.driveline import Driveline
 
 
 def run(strategy: str, *, mu: float, engine_disturbance: float = 0.0, duration: float = 2.0) -> dict[str, np.ndarray]:
-    """The loop of :func:`clutch_ros.sim.simulate`, also recording the controller's own inputs."""
+    """The loop of :func:`clutch_ros.analysis.sim.simulate`, also recording the controller's own inputs."""
     design = DrivelineParams()
     plant = design.replace(clutch_mu=mu, plant_model="reduced")
     law = make_controller(strategy, design)

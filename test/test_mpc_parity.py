@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from clutch_ros.control.empc import ExplicitMpcController, launch
+from clutch_ros.analysis.sim import mpc_launch as launch
+from clutch_ros.control.empc import ExplicitMpcController
+from clutch_ros.core.params import DrivelineParams
 from clutch_ros.mpc.online import OnlineSolver
-from clutch_ros.params import DrivelineParams
 
 
 @pytest.fixture(scope="module")

@@ -11,14 +11,20 @@ import pytest
 
 from clutch_ros.control.base import make_controller
 from clutch_ros.control.empc import ExplicitMpcController, design_config, packaged_partition_path
+from clutch_ros.core.params import DrivelineParams
 from clutch_ros.mpc.build import build_partition
 from clutch_ros.mpc.kernel import TreeLocator
 from clutch_ros.mpc.locate import ValueLocator
 from clutch_ros.mpc.online import OnlineSolver
-from clutch_ros.mpc.partition import (SOLVER_VERSION, PartitionError, PartitionFormatError, PartitionMismatchError,
-                                      load_partition, save_partition)
+from clutch_ros.mpc.partition import (
+    SOLVER_VERSION,
+    PartitionError,
+    PartitionFormatError,
+    PartitionMismatchError,
+    load_partition,
+    save_partition,
+)
 from clutch_ros.mpc.problem import EmpcConfig, MpcProblem
-from clutch_ros.params import DrivelineParams
 
 
 @pytest.fixture(scope="module")

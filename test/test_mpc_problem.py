@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from clutch_ros.core.params import DrivelineParams, ParameterError
 from clutch_ros.mpc.online import OnlineSolver, pick_cheapest
 from clutch_ros.mpc.problem import NTHETA, EmpcConfig, MpcProblem
-from clutch_ros.params import DrivelineParams, ParameterError
-from clutch_ros.pwa import SLIP, STICK
+from clutch_ros.plant.pwa import SLIP, STICK
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -11,12 +11,14 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from clutch_ros.analysis.continuous import continuous_reference
+from clutch_ros.analysis.metrics import EXTRA_KEYS, METRIC_KEYS, launch_metrics
+from clutch_ros.analysis.sim import simulate
 from clutch_ros.cli import main as cli_main
-from clutch_ros.metrics import EXTRA_KEYS, METRIC_KEYS, launch_metrics
-from clutch_ros.paper import CLAIMS, QUICK, continuous_reference, plan_runs
-from clutch_ros.params import DrivelineParams
-from clutch_ros.pwa import pwlq_model
-from clutch_ros.sim import simulate
+from clutch_ros.core.params import DrivelineParams
+from clutch_ros.experiments.paper.claims import CLAIMS
+from clutch_ros.experiments.paper.plan import QUICK, plan_runs
+from clutch_ros.plant.pwa import pwlq_model
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 TIMING_KEYS = {"compute_time_median_us", "compute_time_p99_us"}
@@ -205,7 +207,7 @@ def test_continuous_reference_obeys_the_shaft_law_and_closes_at_the_slow_pole() 
 
 
 def test_continuous_reference_refuses_what_it_cannot_run() -> None:
-    from clutch_ros.params import ParameterError
+    from clutch_ros.core.params import ParameterError
 
     with pytest.raises(ParameterError, match="pi"):
         continuous_reference(controller="pi", plant=DrivelineParams(), duration=0.1)

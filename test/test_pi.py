@@ -9,8 +9,8 @@ import pytest
 
 from clutch_ros.control.base import make_controller
 from clutch_ros.control.pi import PiController, PiParams
-from clutch_ros.params import RPM, DrivelineParams, ParameterError, load_ros_params_file
-from clutch_ros.signals import Command, Measurement, ReferenceSample
+from clutch_ros.core.params import RPM, DrivelineParams, ParameterError, load_ros_params_file
+from clutch_ros.core.signals import Command, Measurement, ReferenceSample
 
 PLANT = DrivelineParams()
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "pi.yaml"
@@ -128,7 +128,7 @@ def test_takeover_continues_the_previous_demand(slew: float) -> None:
 
 # ---------------------------------------------------------------------------- closed loop (paper section 4)
 def pi_launch(mu: float = 0.2, duration: float = 3.0):
-    from clutch_ros.sim import simulate
+    from clutch_ros.analysis.sim import simulate
 
     return simulate(controller="pi", plant=DrivelineParams(clutch_mu=mu), duration=duration)
 
@@ -139,7 +139,7 @@ def nominal():
 
 
 def test_clutch_locks_when_its_speed_reaches_the_launch_speed(nominal) -> None:
-    from clutch_ros.metrics import launch_metrics
+    from clutch_ros.analysis.metrics import launch_metrics
 
     lockup = launch_metrics(nominal)["lockup_time_s"]
     assert lockup is not None
@@ -174,7 +174,7 @@ def test_shaft_torque_drops_to_the_locked_share_once_the_clutch_speed_passes_the
 
 @pytest.mark.parametrize("mu", [0.1, 0.3, 0.5])
 def test_integral_action_locks_the_clutch_away_from_the_nominal_friction(mu: float) -> None:
-    from clutch_ros.metrics import launch_metrics
+    from clutch_ros.analysis.metrics import launch_metrics
 
     metrics = launch_metrics(pi_launch(mu))
     assert metrics["lockup_time_s"] is not None and metrics["lockup_time_s"] < 2.5
@@ -190,8 +190,8 @@ def test_against_pwlq_engine_held_up_no_torque_drop_and_the_lock_up_order() -> N
     only when the clutch speed has risen to the launch speed, which the torque
     reference sets, while PWLQ lets the engine speed fall to meet the clutch.
     """
-    from clutch_ros.metrics import launch_metrics
-    from clutch_ros.sim import simulate
+    from clutch_ros.analysis.metrics import launch_metrics
+    from clutch_ros.analysis.sim import simulate
 
     pwlq_trace = simulate(controller="pwlq", plant=DrivelineParams(), duration=3.0)
     pi, pwlq = launch_metrics(pi_launch()), launch_metrics(pwlq_trace)

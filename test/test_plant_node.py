@@ -11,10 +11,10 @@ from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
-from clutch_ros.driveline import Driveline
-from clutch_ros.nodes import messages
-from clutch_ros.params import DrivelineParams
-from clutch_ros.signals import Command
+from clutch_ros.core.params import DrivelineParams
+from clutch_ros.core.signals import Command
+from clutch_ros.plant.driveline import Driveline
+from clutch_ros.ros import messages
 
 pytestmark = pytest.mark.ros
 
@@ -161,7 +161,7 @@ def test_out_of_range_parameter_at_startup_names_the_parameter(nodes):
 
 
 def test_parameter_changes_at_run_time_are_validated(ros_peer):
-    from clutch_ros.nodes.plant import PlantNode
+    from clutch_ros.ros.plant import PlantNode
 
     node = PlantNode(context=ros_peer.context)
     try:

@@ -1,8 +1,8 @@
-"""The PWA design models of clutch_ros.pwa against the plant's own right-hand side.
+"""The PWA design models of clutch_ros.plant.pwa against the plant's own right-hand side.
 
 Every entry of A and B (both state choices, slip and stick, continuous time) is
 compared with a central finite-difference linearisation of
-:func:`clutch_ros.driveline.reduced_rhs`, mapped into the model's coordinates.
+:func:`clutch_ros.plant.driveline.reduced_rhs`, mapped into the model's coordinates.
 The ZOH models are compared with an accurate integration of the same
 right-hand side over one sample with the inputs held.
 """
@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from clutch_ros.driveline import SLIP_POSITIVE, STICK, reduced_rhs
-from clutch_ros.driveline_reduced import RUNNING
-from clutch_ros.params import DrivelineParams
-from clutch_ros.pwa import mpc_model, pwlq_model
+from clutch_ros.core.params import DrivelineParams
+from clutch_ros.plant.driveline import SLIP_POSITIVE, STICK, reduced_rhs
+from clutch_ros.plant.pwa import mpc_model, pwlq_model
+from clutch_ros.plant.reduced import RUNNING
 
 PARAMS = [
     DrivelineParams(),

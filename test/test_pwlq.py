@@ -11,13 +11,20 @@ import numpy as np
 import pytest
 
 from clutch_ros.control.base import Controller, make_controller
-from clutch_ros.control.pwlq import (DEFAULT_GAINS_FILE, PAPER_GAINS_FILE, GainsFileError, IntegralPwlqController,
-                                     PaperPwlqController, PwlqController, load_gains)
-from clutch_ros.feedforward import Feedforward
-from clutch_ros.params import DrivelineParams
-from clutch_ros.pwa import pwlq_model
-from clutch_ros.reference import ReferenceGenerator, ReferenceParams
-from clutch_ros.signals import Command, Measurement, ReferenceSample
+from clutch_ros.control.feedforward import Feedforward
+from clutch_ros.control.pwlq import (
+    DEFAULT_GAINS_FILE,
+    PAPER_GAINS_FILE,
+    GainsFileError,
+    IntegralPwlqController,
+    PaperPwlqController,
+    PwlqController,
+    load_gains,
+)
+from clutch_ros.control.reference import ReferenceGenerator, ReferenceParams
+from clutch_ros.core.params import DrivelineParams
+from clutch_ros.core.signals import Command, Measurement, ReferenceSample
+from clutch_ros.plant.pwa import pwlq_model
 
 PLANT = DrivelineParams()
 PAPER = json.loads(PAPER_GAINS_FILE.read_text())["gains"]
@@ -329,12 +336,12 @@ def test_step_is_fast(name: str) -> None:
 
 
 # ---------------------------------------------------------------------------- closed loop on the plant core
-driveline = pytest.importorskip("clutch_ros.driveline")
+driveline = pytest.importorskip("clutch_ros.plant.driveline")
 
 
 def _launch(controller: str, **plant: object):
-    from clutch_ros.metrics import launch_metrics
-    from clutch_ros.sim import simulate
+    from clutch_ros.analysis.metrics import launch_metrics
+    from clutch_ros.analysis.sim import simulate
 
     trace = simulate(controller=controller, plant=DrivelineParams(**plant), duration=3.0)
     metrics = launch_metrics(trace)
@@ -380,7 +387,7 @@ def test_extended_plant_locks_without_stalling(name: str) -> None:
 
 
 def test_published_gains_chatter_at_100_hz() -> None:
-    from clutch_ros.sim import simulate
+    from clutch_ros.analysis.sim import simulate
 
     trace = simulate(controller="pwlq_paper", plant=PLANT, duration=1.0)
     demand = trace.clutch_demand[10:]

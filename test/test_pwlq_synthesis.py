@@ -14,11 +14,21 @@ pytest.importorskip("cvxpy")
 from scipy.linalg import solve_discrete_are  # noqa: E402
 
 from clutch_ros.control.pwlq import DEFAULT_GAINS_FILE  # noqa: E402
-from clutch_ros.control.pwlq_synthesis import (PAPER_GAINS, PAPER_WEIGHTS, PwlqSynthesisParams,  # noqa: E402
-                                               compare_to_paper, design_cost, design_model, integral_model, main,
-                                               synthesize_continuous, synthesize_discrete, synthesize_integral)
-from clutch_ros.params import DrivelineParams, ParameterError  # noqa: E402
-from clutch_ros.pwa import pwlq_model  # noqa: E402
+from clutch_ros.control.pwlq_synthesis import (  # noqa: E402
+    PAPER_GAINS,
+    PAPER_WEIGHTS,
+    PwlqSynthesisParams,
+    compare_to_paper,
+    design_cost,
+    design_model,
+    integral_model,
+    main,
+    synthesize_continuous,
+    synthesize_discrete,
+    synthesize_integral,
+)
+from clutch_ros.core.params import DrivelineParams, ParameterError  # noqa: E402
+from clutch_ros.plant.pwa import pwlq_model  # noqa: E402
 
 PLANT = DrivelineParams()
 CONFIG = Path(__file__).resolve().parent.parent / "config" / "pwlq.yaml"

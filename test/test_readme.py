@@ -4,7 +4,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from clutch_ros.topics import TOPICS
+from clutch_ros.core.topics import TOPICS
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()

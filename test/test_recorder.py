@@ -15,7 +15,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from clutch_ros.bag import BagReader, recover_bag
 from clutch_ros.bag.metadata import CONFIG_RECORD, RUN_RECORD, parse_record
-from clutch_ros.topics import TOPICS
+from clutch_ros.core.topics import TOPICS
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -214,7 +214,7 @@ def test_best_effort_publisher_is_received_best_effort(tmp_path: Path) -> None:
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from std_msgs.msg import Float64
 
-    from clutch_ros.nodes.recorder import RecorderNode
+    from clutch_ros.ros.recorder import RecorderNode
 
     context = Context()
     rclpy.init(context=context, args=[])

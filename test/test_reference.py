@@ -7,9 +7,16 @@ import math
 import numpy as np
 import pytest
 
-from clutch_ros.params import RPM, DrivelineParams, ParameterError
-from clutch_ros.reference import (ProfileError, ReferenceGenerator, ReferenceParams, launch_speed,
-                                  max_shaft_torque, pedal_target_torque, smoothstep7)
+from clutch_ros.control.reference import (
+    ProfileError,
+    ReferenceGenerator,
+    ReferenceParams,
+    launch_speed,
+    max_shaft_torque,
+    pedal_target_torque,
+    smoothstep7,
+)
+from clutch_ros.core.params import RPM, DrivelineParams, ParameterError
 
 PLANT = DrivelineParams()
 

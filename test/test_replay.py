@@ -16,14 +16,15 @@ from typing import Any
 import numpy as np
 import pytest
 
+from clutch_ros.analysis.replay import replay_against
 from clutch_ros.bag import BagReader, load_trace, write_trace
 from clutch_ros.control import base
 from clutch_ros.control.base import make_controller
 from clutch_ros.control.supervisor import ControllerParams, Supervisor
-from clutch_ros.params import RPM, DrivelineParams
-from clutch_ros.replay import main as replay, replay_against
-from clutch_ros.signals import Command, ControlOutput, Measurement, ReferenceSample
-from clutch_ros.trace import RunTrace
+from clutch_ros.core.params import RPM, DrivelineParams
+from clutch_ros.core.signals import Command, ControlOutput, Measurement, ReferenceSample
+from clutch_ros.core.trace import RunTrace
+from clutch_ros.ros.replay import main as replay
 
 
 class AffineController:

@@ -8,7 +8,7 @@ import textwrap
 
 import pytest
 
-from clutch_ros.nodes.runner import freeze_heap
+from clutch_ros.ros.runner import freeze_heap
 
 
 def test_freeze_heap_leaves_nothing_for_a_full_collection_to_walk():
@@ -34,7 +34,7 @@ def _can_use_fifo() -> bool:
 def test_every_thread_goes_real_time_and_back():
     script = textwrap.dedent("""
         import os, threading, time
-        from clutch_ros.nodes.runner import lower_priority, raise_priority
+        from clutch_ros.ros.runner import lower_priority, raise_priority
 
         class Log:
             def info(self, text): print("info", text)

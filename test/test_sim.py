@@ -8,14 +8,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from clutch_ros.analysis.metrics import METRIC_KEYS, launch_metrics
+from clutch_ros.analysis.sim import PLANT_ONLY_FIELDS, StepDisturbance, design_parameters, main, simulate
 from clutch_ros.control.base import make_controller
+from clutch_ros.control.reference import ReferenceGenerator, ReferenceParams
 from clutch_ros.control.supervisor import ControllerParams, Supervisor
-from clutch_ros.driveline import Driveline
-from clutch_ros.metrics import METRIC_KEYS, launch_metrics
-from clutch_ros.params import RPM, DrivelineParams
-from clutch_ros.reference import ReferenceGenerator, ReferenceParams
-from clutch_ros.signals import Command, Measurement
-from clutch_ros.sim import PLANT_ONLY_FIELDS, StepDisturbance, design_parameters, main, simulate
+from clutch_ros.core.params import RPM, DrivelineParams
+from clutch_ros.core.signals import Command, Measurement
+from clutch_ros.plant.driveline import Driveline
 
 PLANT = DrivelineParams(clutch_mu=0.3, initial_engine_speed=1900 * RPM)
 
@@ -156,7 +156,7 @@ def test_command_line_rejects_an_out_of_range_value(capsys: pytest.CaptureFixtur
 
 
 def test_parameter_files_reach_plant_design_reference_and_the_pi_tuning(tmp_path: Path) -> None:
-    from clutch_ros.sim import _parser, build_inputs
+    from clutch_ros.analysis.sim import _parser, build_inputs
 
     params = tmp_path / "params.yaml"
     params.write_text("/**:\n  ros__parameters:\n    vehicle_mass: 1500.0\n    pi_speed_kp: 0.9\n"

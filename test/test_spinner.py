@@ -5,14 +5,13 @@ from __future__ import annotations
 import time
 
 import pytest
+from conftest import RosPeer
 from rclpy.executors import ExternalShutdownException
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Int32
 from std_srvs.srv import Trigger
 
-from clutch_ros.nodes.spinner import Spinner
-
-from conftest import RosPeer
+from clutch_ros.ros.spinner import Spinner
 
 pytestmark = pytest.mark.ros
 

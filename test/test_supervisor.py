@@ -7,11 +7,11 @@ import dataclasses
 import numpy as np
 import pytest
 
+from clutch_ros.analysis.metrics import launch_metrics
+from clutch_ros.analysis.sim import simulate
 from clutch_ros.control.supervisor import ControllerParams, Supervisor
-from clutch_ros.metrics import launch_metrics
-from clutch_ros.params import DrivelineParams
-from clutch_ros.signals import Command, ControlOutput, Measurement, ReferenceSample
-from clutch_ros.sim import simulate
+from clutch_ros.core.params import DrivelineParams
+from clutch_ros.core.signals import Command, ControlOutput, Measurement, ReferenceSample
 
 PLANT = DrivelineParams()
 REF = ReferenceSample(stamp_ns=0, r=500.0, r_d1=0.0, r_d2=0.0, r_d3=0.0)

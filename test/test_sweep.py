@@ -10,9 +10,19 @@ import numpy as np
 import pandas
 import pytest
 
-from clutch_ros.metrics import METRIC_KEYS
-from clutch_ros.sweep import (Study, SweepError, launch_points, load_study, main, parse_values, run_launch, run_study,
-                              summary_plots, write_table)
+from clutch_ros.analysis.metrics import METRIC_KEYS
+from clutch_ros.analysis.sweep import (
+    Study,
+    SweepError,
+    launch_points,
+    load_study,
+    main,
+    parse_values,
+    run_launch,
+    run_study,
+    summary_plots,
+    write_table,
+)
 
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "robustness.yaml"
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from clutch_ros.trace import DEFAULT_LOCK_BAND, INPUT_NAMES, STATE_NAMES, RunTrace, TraceError
+from clutch_ros.core.trace import DEFAULT_LOCK_BAND, INPUT_NAMES, STATE_NAMES, RunTrace, TraceError
 
 
 def plain(n: int = 5, **extra: object) -> RunTrace:

@@ -1,4 +1,4 @@
-"""Between bags and :class:`~clutch_ros.trace.RunTrace`: the topics of SPEC section 4 as aligned arrays.
+"""Between bags and :class:`~clutch_ros.core.trace.RunTrace`: the topics of SPEC section 4 as aligned arrays.
 
 :func:`load_trace` reads a recorded launch. Samples are the stamps of
 ``/driveline/joint_states``; every other topic is matched to them by header
@@ -26,13 +26,13 @@ from typing import Any
 import numpy as np
 from mcap_ros2._dynamic import serialize_dynamic
 
-from ..topics import JOINTS, REFERENCE_FIELDS, TOPICS, topic
-from ..trace import DEFAULT_LOCK_BAND, RunTrace
-from .metadata import RUN_RECORD, parse_record
-from . import cdr
-from .reader import BagError, BagReader, CorruptBagError
-from .schema import message_definition
-from .writer import BagWriter
+from clutch_ros.bag import cdr
+from clutch_ros.bag.metadata import RUN_RECORD, parse_record
+from clutch_ros.bag.reader import BagError, BagReader, CorruptBagError
+from clutch_ros.bag.schema import message_definition
+from clutch_ros.bag.writer import BagWriter
+from clutch_ros.core.topics import JOINTS, REFERENCE_FIELDS, TOPICS, topic
+from clutch_ros.core.trace import DEFAULT_LOCK_BAND, RunTrace
 
 __all__ = [
     "STATE_TOPIC", "COMMAND_TOPIC", "REFERENCE_TOPIC", "ANALYSIS_TOPICS",

@@ -16,41 +16,16 @@ Values are strings; structured ones are YAML (JSON is valid YAML).
 
 from __future__ import annotations
 
-import functools
-import platform
-import subprocess
-from pathlib import Path
 from typing import Any
 
 import yaml
 
-from .. import __version__
+from clutch_ros.core.provenance import provenance
 
-__all__ = ["CONFIG_RECORD", "RUN_RECORD", "provenance", "git_revision", "parse_record"]
+__all__ = ["CONFIG_RECORD", "RUN_RECORD", "provenance", "parse_record"]
 
 CONFIG_RECORD = "clutch_ros.config"
 RUN_RECORD = "clutch_ros.run"
-
-
-@functools.lru_cache(maxsize=1)
-def git_revision() -> str:
-    """``<sha>`` (``-dirty`` when the tree has changes) of the source checkout, or ``""``."""
-    root = Path(__file__).resolve().parents[2]
-    if not (root / ".git").exists():
-        return ""
-    try:
-        sha = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
-                             timeout=5, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=5, check=True).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return ""
-    return f"{sha}-dirty" if dirty else sha
-
-
-def provenance() -> dict[str, str]:
-    """Package version, git revision and Python version of the running code."""
-    return {"package_version": __version__, "git_revision": git_revision(), "python": platform.python_version()}
 
 
 def parse_record(record: dict[str, str]) -> dict[str, Any]:

@@ -19,7 +19,7 @@ from mcap.records import Channel, Chunk, DataEnd, Footer, Message, Metadata, Sch
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap_ros2.decoder import DecoderFactory
 
-from .layout import mcap_file_in
+from clutch_ros.bag.layout import mcap_file_in
 
 __all__ = [
     "BagError", "BagNotFoundError", "EmptyBagError", "CorruptBagError",

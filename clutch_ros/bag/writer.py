@@ -25,9 +25,9 @@ from mcap.records import ChunkIndex
 from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 
-from .. import __version__
-from .layout import TopicInfo, bag_metadata, default_qos_profile, qos_profiles_yaml, write_metadata_yaml
-from .schema import message_definition, type_hash
+from clutch_ros import __version__
+from clutch_ros.bag.layout import TopicInfo, bag_metadata, default_qos_profile, qos_profiles_yaml, write_metadata_yaml
+from clutch_ros.bag.schema import message_definition, type_hash
 
 __all__ = ["BagWriter", "BagWriteError", "COMPRESSIONS"]
 

@@ -6,8 +6,8 @@ import importlib
 from collections.abc import Mapping
 from typing import Any, Protocol, runtime_checkable
 
-from ..params import DrivelineParams
-from ..signals import Command, ControlOutput, Measurement, ReferenceSample
+from clutch_ros.core.params import DrivelineParams
+from clutch_ros.core.signals import Command, ControlOutput, Measurement, ReferenceSample
 
 __all__ = ["Controller", "STRATEGIES", "UnknownStrategyError", "make_controller", "strategy_names"]
 

@@ -53,17 +53,17 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..mpc import kernel
-from ..mpc.kernel import TreeLocator
-from ..mpc.locate import PointLocator, ValueLocator
-from ..mpc.online import OnlineSolver
-from ..mpc.partition import SOLVER_VERSION, Partition, load_partition
-from ..mpc.problem import EmpcConfig, MpcProblem
-from ..params import DrivelineParams, ParameterError
-from ..signals import Command, ControlOutput, Measurement, ReferenceSample
+from clutch_ros.core.params import DrivelineParams, ParameterError
+from clutch_ros.core.signals import Command, ControlOutput, Measurement, ReferenceSample
+from clutch_ros.mpc import kernel
+from clutch_ros.mpc.kernel import TreeLocator
+from clutch_ros.mpc.locate import PointLocator, ValueLocator
+from clutch_ros.mpc.online import OnlineSolver
+from clutch_ros.mpc.partition import SOLVER_VERSION, Partition, load_partition
+from clutch_ros.mpc.problem import EmpcConfig, MpcProblem
 
 __all__ = ["ExplicitMpcController", "OnlineMpcController", "fallback_move", "packaged_partition_path",
-           "design_config", "launch"]
+           "design_config"]
 
 PACKAGED_PARTITION = "empc_n2.npz"
 
@@ -274,21 +274,3 @@ class OnlineMpcController(_LaunchMpc):
         if not solution.feasible:
             return self._finish(None, theta, sequence=-1, region=-1, infeasible=True)
         return self._finish(solution.u, theta, sequence=solution.sequence, region=-1)
-
-
-def launch(strategy: str = "empc", *, clutch_mu: float = 0.2, engine_disturbance: float = 0.0,
-           disturbance_start: float = 0.0, duration: float = 2.0, options: dict[str, Any] | None = None,
-           plant: DrivelineParams | None = None) -> Any:
-    """One headless launch of ``strategy`` ('empc' or 'mpc') on the reduced plant, behind the supervisor.
-
-    ``clutch_mu`` is the true friction coefficient; ``engine_disturbance`` (Nm)
-    is added to the applied engine torque from ``disturbance_start`` (s) on.
-    Returns the :class:`~clutch_ros.trace.RunTrace` of :func:`clutch_ros.sim.simulate`.
-    """
-    from ..sim import StepDisturbance, simulate
-
-    plant = (plant or DrivelineParams()).replace(clutch_mu=clutch_mu, plant_model="reduced")
-    disturbance = StepDisturbance(start=disturbance_start, engine_torque=engine_disturbance) \
-        if engine_disturbance else None
-    return simulate(controller=strategy, plant=plant, duration=duration, disturbance=disturbance,
-                    options=options)

@@ -14,12 +14,12 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from ..mpc import kernel, region_tree
-from ..mpc.build import build_partition
-from ..mpc.partition import save_partition
-from ..mpc.problem import MpcProblem
-from ..params import DrivelineParams, ParameterError
-from .empc import design_config
+from clutch_ros.control.empc import design_config
+from clutch_ros.core.params import DrivelineParams, ParameterError
+from clutch_ros.mpc import kernel, region_tree
+from clutch_ros.mpc.build import build_partition
+from clutch_ros.mpc.partition import save_partition
+from clutch_ros.mpc.problem import MpcProblem
 
 __all__ = ["main"]
 

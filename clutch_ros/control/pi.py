@@ -50,9 +50,9 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, ClassVar
 
-from ..params import DrivelineParams, ParamsBase, spec
-from ..signals import Command, ControlOutput, Measurement, ReferenceSample
-from ..trace import DEFAULT_LOCK_BAND
+from clutch_ros.core.params import DrivelineParams, ParamsBase, spec
+from clutch_ros.core.signals import Command, ControlOutput, Measurement, ReferenceSample
+from clutch_ros.core.trace import DEFAULT_LOCK_BAND
 
 __all__ = ["PiParams", "PiController"]
 
@@ -84,7 +84,7 @@ class PiController:
         engine map, and ``sample_time`` (the integration step of the PI, s).
     **options
         Fields of :class:`PiParams`; unknown names raise
-        :class:`~clutch_ros.params.ParameterError`.
+        :class:`~clutch_ros.core.params.ParameterError`.
     """
 
     name = "pi"

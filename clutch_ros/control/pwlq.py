@@ -9,7 +9,7 @@ Every PWLQ controller applies
 
 with ``x = [w_e - w_c, w_c/i - w_v, T_s, T_e]`` from the measurement,
 ``u = [T_c, T_e_hat]``, and ``x_ref``, ``u_ref`` from the reference
-(:class:`~clutch_ros.feedforward.Feedforward`). The mode follows the slip
+(:class:`~clutch_ros.control.feedforward.Feedforward`). The mode follows the slip
 speed itself, not its error (paper 3.4.2; x_1,ref = 0 anyway). A negative slip
 beyond the band counts as slip.
 
@@ -39,14 +39,14 @@ import math
 from pathlib import Path
 from typing import Any
 
-from ..feedforward import Feedforward
-from ..params import DrivelineParams
-from ..signals import Command, ControlOutput, Measurement, ReferenceSample
+from clutch_ros.control.feedforward import Feedforward
+from clutch_ros.core.params import DrivelineParams
+from clutch_ros.core.provenance import DATA_DIR
+from clutch_ros.core.signals import Command, ControlOutput, Measurement, ReferenceSample
 
-__all__ = ["GainsFileError", "PwlqGains", "load_gains", "DATA_DIR", "DEFAULT_GAINS_FILE", "PAPER_GAINS_FILE",
+__all__ = ["GainsFileError", "PwlqGains", "load_gains", "DEFAULT_GAINS_FILE", "PAPER_GAINS_FILE",
            "PwlqController", "PaperPwlqController", "IntegralPwlqController"]
 
-DATA_DIR = Path(__file__).resolve().parent.parent / "data"
 DEFAULT_GAINS_FILE = DATA_DIR / "pwlq_gains.json"
 PAPER_GAINS_FILE = DATA_DIR / "pwlq_paper.json"
 GAINS_FORMAT = "clutch_ros.pwlq_gains"

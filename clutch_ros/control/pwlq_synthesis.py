@@ -1,7 +1,7 @@
 """Piecewise quadratic (Rantzer-Johansson) synthesis of the PWLQ launch controller.
 
-The error model of the PWLQ design (:func:`clutch_ros.pwa.pwlq_model` around the
-feedforward of :mod:`clutch_ros.feedforward`) has two cells in the slip speed
+The error model of the PWLQ design (:func:`clutch_ros.plant.pwa.pwlq_model` around the
+feedforward of :mod:`clutch_ros.control.feedforward`) has two cells in the slip speed
 :math:`x_1 = \\omega_e - \\omega_c` (which equals :math:`\\tilde x_1`, since
 :math:`x_{1,ref} = 0`):
 
@@ -109,7 +109,6 @@ import argparse
 import dataclasses
 import datetime
 import json
-import subprocess
 import sys
 import time
 from collections.abc import Sequence
@@ -119,9 +118,10 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
-from .. import __version__
-from ..params import RPM, DrivelineParams, ParameterError, ParamsBase, spec
-from ..pwa import LinearMode, PwaModel, pwlq_model, zoh
+from clutch_ros import __version__
+from clutch_ros.core.params import RPM, DrivelineParams, ParameterError, ParamsBase, spec
+from clutch_ros.core.provenance import git_revision
+from clutch_ros.plant.pwa import LinearMode, PwaModel, pwlq_model
 
 __all__ = [
     "PAPER_WEIGHTS", "PAPER_GAINS", "PwlqSynthesisParams", "PwqSolution", "IntegralSolution",
@@ -239,7 +239,7 @@ class IntegralSolution:
 def design_model(plant: DrivelineParams, dt: float | None = None, *, actuator: bool = False) -> PwaModel:
     """The PWLQ design model, with the clutch actuator state when ``actuator``.
 
-    Without it this is :func:`clutch_ros.pwa.pwlq_model`. With it the state is
+    Without it this is :func:`clutch_ros.plant.pwa.pwlq_model`. With it the state is
     ``[x1, x2, x3, x4, T_c]``: the slip dynamics see the transmitted torque
     ``T_c`` instead of the demand ``u1``, and ``T_c' = (u1 - T_c)/tau_a``.
     In stick ``T_c`` acts on nothing. ZOH-discretized when ``dt`` is given.
@@ -619,15 +619,6 @@ def design_cost(plant: DrivelineParams, params: PwlqSynthesisParams, slip_gain: 
     return cost, lock
 
 
-def _git_commit() -> str | None:
-    try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent,
-                             capture_output=True, text=True, timeout=5, check=False)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return out.stdout.strip() or None
-
-
 def _solution_summary(solution: PwqSolution) -> dict[str, Any]:
     return {
         "gains": {"slip": solution.slip_gain.tolist(), "stick": solution.stick_gain.tolist()},
@@ -711,7 +702,7 @@ def gains_document(plant: DrivelineParams, params: PwlqSynthesisParams, *, comma
             "driveline": plant.to_dict(),
             "synthesis_parameters": params.to_dict(),
             "code_version": __version__,
-            "git_commit": _git_commit(),
+            "git_commit": git_revision() or None,
             "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
             "command": command,
         },

@@ -8,13 +8,13 @@ same limits.
 from __future__ import annotations
 
 import dataclasses
-from typing import ClassVar
+from typing import Any, ClassVar
 
-from ..params import DrivelineParams, ParamsBase, spec
-from ..signals import Command, ControlOutput, Measurement, ReferenceSample
-from .base import STRATEGIES, Controller
+from clutch_ros.control.base import STRATEGIES, Controller
+from clutch_ros.core.params import DrivelineParams, ParamsBase, spec
+from clutch_ros.core.signals import Command, ControlOutput, Measurement, ReferenceSample
 
-__all__ = ["ControllerParams", "Supervisor"]
+__all__ = ["ControllerParams", "Supervisor", "controller_options"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -143,3 +143,19 @@ class Supervisor:
     @property
     def blending(self) -> bool:
         return self._blending
+
+
+def controller_options(name: str, params: ControllerParams, extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Constructor options for strategy ``name`` from the controller parameters.
+
+    The same mapping as the controller node: ``pwlq_gains_file`` for the PWLQ
+    strategies, ``empc_file`` for the explicit MPC; ``extra`` adds
+    strategy-specific options (for example the ``pi_*`` tuning of a params file).
+    """
+    options: dict[str, Any] = {}
+    if name.startswith("pwlq") and params.pwlq_gains_file:
+        options["gains_file"] = params.pwlq_gains_file
+    if name == "empc" and params.empc_file:
+        options["partition_file"] = params.empc_file
+    options.update(extra or {})
+    return options

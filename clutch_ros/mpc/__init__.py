@@ -5,4 +5,6 @@
 * :mod:`.mpqp`: the multiparametric solver (critical-region exploration);
 * :mod:`.partition`: the versioned partition file;
 * :mod:`.locate`: point location in the partition.
+
+May import: :mod:`clutch_ros.core` and :mod:`clutch_ros.plant` (the PWA design model).
 """

@@ -47,10 +47,10 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from .locate import Location, ValueLocator
-from .online import TIE_TOLERANCE
-from .partition import Partition
-from .problem import MpcProblem
+from clutch_ros.mpc.locate import Location, ValueLocator
+from clutch_ros.mpc.online import TIE_TOLERANCE
+from clutch_ros.mpc.partition import Partition
+from clutch_ros.mpc.problem import MpcProblem
 
 try:
     import numba
@@ -244,7 +244,7 @@ class TreeLocator:
             raise RuntimeError("the compiled locator needs numba")
         self.partition = p = partition
         self._lo, self._hi = p.center - p.halfwidth, p.center + p.halfwidth
-        from .region_tree import locator_arrays
+        from clutch_ros.mpc.region_tree import locator_arrays
 
         floats, ints, stats = locator_arrays(p, problem, leaf_regions, max_depth)
         self._floats, self._ints = floats.copy(), ints.copy()

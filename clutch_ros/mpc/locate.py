@@ -34,9 +34,9 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from .mpqp import _lp
-from .online import TIE_TOLERANCE
-from .partition import Partition
+from clutch_ros.mpc.mpqp import _lp
+from clutch_ros.mpc.online import TIE_TOLERANCE
+from clutch_ros.mpc.partition import Partition
 
 __all__ = ["PointLocator", "ValueLocator", "Location", "SearchTree", "build_search_tree"]
 

@@ -39,9 +39,9 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from . import affine
-from .polytope import BLOCK, OK, distinct_rows, facet_probes, first_holding, region_facets
-from .problem import NTHETA, SequenceProgram
+from clutch_ros.mpc import affine
+from clutch_ros.mpc.polytope import BLOCK, OK, distinct_rows, facet_probes, first_holding, region_facets
+from clutch_ros.mpc.problem import NTHETA, SequenceProgram
 
 __all__ = ["CriticalRegion", "explore_sequence", "chebyshev_ball"]
 

@@ -19,7 +19,7 @@ import dataclasses
 import numpy as np
 from numpy.typing import NDArray
 
-from .problem import MpcProblem, SequenceProgram
+from clutch_ros.mpc.problem import MpcProblem, SequenceProgram
 
 __all__ = ["OnlineSolution", "OnlineSolver", "TIE_TOLERANCE", "pick_cheapest"]
 

@@ -206,7 +206,7 @@ def load_partition(path: str | Path, *, expected_digest: str | None = None,
     if expected_digest is not None and header.get("digest") != expected_digest:
         raise PartitionMismatchError(name, expected_digest, str(header.get("digest")),
                                      _differences(header, expected_header or {}))
-    from .locate import SearchTree
+    from clutch_ros.mpc.locate import SearchTree
 
     tree = SearchTree(**{t: contents["tree_" + t] for t in _TREE}) if "tree_plane" in contents else None
     partition = Partition(header=header, cost_quadratic=contents.get("cost_quadratic"), tree=tree,

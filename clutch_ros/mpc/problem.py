@@ -62,8 +62,8 @@ from typing import ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
-from ..params import RPM, DrivelineParams, ParameterError, ParamsBase, spec
-from ..pwa import SLIP, STICK, mpc_model
+from clutch_ros.core.params import RPM, DrivelineParams, ParameterError, ParamsBase, spec
+from clutch_ros.plant.pwa import SLIP, STICK, mpc_model
 
 __all__ = ["EmpcConfig", "MpcProblem", "SequenceProgram", "PARAMETER_NAMES", "parameter_vector"]
 

@@ -22,11 +22,25 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .kernel import (_F_DOMAIN, _F_LAW_K, _F_LAW_k, _F_P, _F_PB, _F_U, _HEADER, _I_DOMAIN, _I_RPIECE, _LAST, _N,
-                     _NSEQ, _NU, numba)
-from .locate import ValueLocator
-from .partition import Partition
-from .problem import MpcProblem
+from clutch_ros.mpc.kernel import (
+    _F_DOMAIN,
+    _F_LAW_K,
+    _F_P,
+    _F_PB,
+    _F_U,
+    _HEADER,
+    _I_DOMAIN,
+    _I_RPIECE,
+    _LAST,
+    _N,
+    _NSEQ,
+    _NU,
+    _F_LAW_k,
+    numba,
+)
+from clutch_ros.mpc.locate import ValueLocator
+from clutch_ros.mpc.partition import Partition
+from clutch_ros.mpc.problem import MpcProblem
 
 __all__ = ["build_region_tree", "locator_arrays", "cache_dir", "LAYOUT"]
 
@@ -383,7 +397,7 @@ def _build(p: Partition, problem: MpcProblem | None, leaf_regions: int,
 
 def _own_rows(p: Partition) -> list[NDArray[np.float64]]:
     """Each region's rows ``[a | b]`` but the faces of the box, in the normalised parameter."""
-    from .locate import _box_rows
+    from clutch_ros.mpc.locate import _box_rows
 
     out = []
     for r in range(p.nregions):
@@ -468,7 +482,7 @@ def _domain_rows(problem: MpcProblem, p: Partition, own: list[NDArray[np.float64
     parameter, proves that the program has no feasible point beyond it; a candidate that fails (a
     row inside the feasible set, whose neighbour the partition lacks) is dropped.
     """
-    from .mpqp import _lp
+    from clutch_ros.mpc.mpqp import _lp
 
     out = []
     for s, prog in enumerate(problem.sequences):

@@ -1,1 +1,0 @@
-"""ROS 2 nodes: thin shells that turn messages into core objects and back."""

@@ -1,0 +1,501 @@
+"""Many reduced-model launches at once: the plant core with a leading launch axis.
+
+:class:`DrivelineBatch` steps ``n`` launches of the reduced plant together in
+NumPy, for sweeps of thousands of launches. Each launch may have its own
+parameters; launches with equal parameters share their precomputed mode maps.
+The model, the ECU logic and the switching rules are those of
+:class:`clutch_ros.plant.reduced.ReducedDriveline`: an exact
+matrix-exponential map per substep and mode, and, where a guard trips (or
+starts at its boundary), the switch located on the Taylor polynomial of the
+exact solution, here by vectorised bisection. A batch launch and a scalar
+launch with the same parameters and commands agree to rounding.
+
+.. code-block:: python
+
+    batch = DrivelineBatch([DrivelineParams(clutch_mu=mu) for mu in mus])
+    s = batch.reset()
+    for k in range(300):
+        s = batch.step(clutch_demand, engine_request)   # arrays of shape (n,)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from clutch_ros.core.params import DrivelineParams
+from clutch_ros.plant.base import SLIP_NEGATIVE, SLIP_POSITIVE, STICK
+from clutch_ros.plant.reduced import (
+    CAP,
+    DEM,
+    FRIC,
+    LOAD,
+    NZ,
+    RATE,
+    RUNNING,
+    STALLED,
+    STOPPED,
+    T_E,
+    T_S,
+    U_E,
+    W_C,
+    W_E,
+    W_V,
+    ReducedDriveline,
+)
+
+__all__ = ["DrivelineBatch", "BatchSample", "BatchEvent"]
+
+MODES = [(c, e) for e in (RUNNING, STALLED, STOPPED) for c in (SLIP_POSITIVE, SLIP_NEGATIVE, STICK)]
+"""Mode index m = clutch + 3 engine."""
+GUARDS = 3  # slots: stick margins (+, -) or slip speed; stalled engine speed
+BISECTIONS = 60
+GRID = 16
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class BatchSample:
+    """The launches at one sample time; every field but ``stamp_ns`` has shape ``(n,)`` (SI units)."""
+
+    stamp_ns: int
+    engine_speed: NDArray[np.float64]
+    clutch_speed: NDArray[np.float64]
+    wheel_speed: NDArray[np.float64]
+    engine_torque: NDArray[np.float64]
+    clutch_torque: NDArray[np.float64]
+    shaft_torque: NDArray[np.float64]
+    clutch_capacity: NDArray[np.float64]
+    clutch_demand: NDArray[np.float64]
+    vehicle_speed: NDArray[np.float64]
+    vehicle_accel: NDArray[np.float64]
+    locked: NDArray[np.bool_]
+    stalled: NDArray[np.bool_]
+
+    @property
+    def time(self) -> float:
+        return self.stamp_ns * 1e-9
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class BatchEvent:
+    """A located mode switch of launch ``launch`` (see :class:`clutch_ros.plant.driveline.ModeEvent`)."""
+
+    launch: int
+    time: float
+    kind: str
+
+
+class DrivelineBatch:
+    """``n`` reduced-model launches stepped together.
+
+    Parameters
+    ----------
+    params : DrivelineParams or sequence of DrivelineParams
+        One parameter set for all launches (then give ``n``), or one per launch.
+        All must use ``plant_model='reduced'`` and the same ``sample_time``.
+    n : int, optional
+        Number of launches when ``params`` is a single set.
+    substeps : int
+        Substeps per sample (as :class:`ReducedDriveline`).
+    """
+
+    MAX_EVENTS_PER_SUBSTEP = ReducedDriveline.MAX_EVENTS_PER_SUBSTEP
+
+    def __init__(self, params: DrivelineParams | Sequence[DrivelineParams], n: int | None = None, *,
+                 substeps: int = 4) -> None:
+        if isinstance(params, DrivelineParams):
+            if n is None or n < 1:
+                raise ValueError(f"n must be a positive number of launches, got {n!r}")
+            plist = [params] * n
+        else:
+            plist = list(params)
+            if not plist:
+                raise ValueError("params must not be empty")
+            if n is not None and n != len(plist):
+                raise ValueError(f"n = {n!r} does not match the {len(plist)} parameter sets")
+        for k, p in enumerate(plist):
+            if not isinstance(p, DrivelineParams):
+                raise TypeError(f"params[{k}] must be DrivelineParams, got {type(p).__name__}")
+            if p.plant_model != "reduced":
+                raise ValueError(f"params[{k}].plant_model must be 'reduced' for a batch, got {p.plant_model!r}")
+            if p.sample_time != plist[0].sample_time:
+                raise ValueError(f"params[{k}].sample_time {p.sample_time!r} differs from {plist[0].sample_time!r}")
+        self.params = plist
+        self.n = len(plist)
+        groups: dict[DrivelineParams, int] = {}
+        self.group = np.array([groups.setdefault(p, len(groups)) for p in plist])
+        self.cores = [ReducedDriveline(p, substeps=substeps) for p in groups]
+        self.substeps = substeps
+        self.dt = plist[0].sample_time
+        self.h = self.dt / substeps
+        self.dt_ns = round(self.dt * 1e9)
+        self._build_tables()
+        self.reset()
+
+    # -- tables ----------------------------------------------------------------------------
+    def _build_tables(self) -> None:
+        G = len(self.cores)
+        self.E = np.zeros((G, len(MODES), NZ, NZ))
+        self.M = np.zeros((G, len(MODES), NZ, NZ))
+        self.guard = np.zeros((G, len(MODES), GUARDS, NZ))
+        self.offset = np.ones((G, len(MODES), GUARDS))       # inactive slots stay at +1
+        self.near = np.full((G, len(MODES), GUARDS), -np.inf)
+        self.carried = np.zeros((G, 2, NZ))                  # stuck torque coefficients, engine free / stopped
+        self.order = max(mode.order for core in self.cores for mode in core.modes.values())
+        for g, core in enumerate(self.cores):
+            for m, (clutch, engine) in enumerate(MODES):
+                mode = core.modes[(clutch, engine)]
+                self.E[g, m] = mode.E
+                self.E[g, m, 9:, 9:] = np.eye(4)
+                self.M[g, m] = mode.M
+                for slot, a in zip((0, 1) if clutch == STICK else (0,), mode.events):
+                    self.guard[g, m, slot] = a
+                    self.offset[g, m, slot] = core.tolerance if clutch == STICK else 0.0
+                    self.near[g, m, slot] = core.near_torque if clutch == STICK else core.near_speed
+                if engine == STALLED:
+                    self.guard[g, m, 2] = mode.events[-1]
+                    self.offset[g, m, 2] = 0.0
+                    self.near[g, m, 2] = core.near_speed
+            for stopped, engine in ((0, RUNNING), (1, STOPPED)):
+                self.carried[g, stopped] = core.modes[(STICK, engine)].events[1] - core.modes[(STICK, engine)].events[0]
+            self.carried[g] *= 0.5
+        per = lambda f: np.array([f(self.cores[g]) for g in self.group], dtype=float)  # noqa: E731
+        p = lambda name: per(lambda c: getattr(c.p, name))  # noqa: E731
+        self.gain = per(lambda c: c._gain)
+        self.static_gain = per(lambda c: c._static_gain)
+        self.tolerance = per(lambda c: c.tolerance)
+        self.load = per(lambda c: c.load)
+        self.engine_friction = p("engine_friction")
+        self.clutch_torque_max, self.clutch_rate_max = p("clutch_torque_max"), p("clutch_rate_max")
+        self.stall_speed, self.idle_speed, self.idle_gain = p("stall_speed"), p("idle_speed"), p("idle_gain")
+        self.engine_torque_min = p("engine_torque_min")
+        self.gear_ratio, self.wheel_radius = p("gear_ratio"), p("wheel_radius")
+        self.shaft_damping, self.shaft_stiffness = p("shaft_damping"), p("shaft_stiffness")
+        self.vehicle_inertia = per(lambda c: c.p.vehicle_inertia)
+        self.initial_engine_speed, self.initial_vehicle_speed = p("initial_engine_speed"), p("initial_vehicle_speed")
+        self.inertia = np.stack([p("engine_inertia"), p("driveline_inertia") / self.gear_ratio**2,
+                                 self.vehicle_inertia], axis=1)
+
+    def _torque_limit(self, engine_speed: NDArray[np.float64]) -> NDArray[np.float64]:
+        out = np.empty(self.n)
+        for g, core in enumerate(self.cores):
+            mask = self.group == g
+            p = core.p
+            out[mask] = p.engine_torque_max * np.interp(engine_speed[mask], p.engine_curve_speed,
+                                                        p.engine_curve_factor)
+        return out
+
+    # -- state -----------------------------------------------------------------------------
+    def reset(self, engine_speed: ArrayLike | None = None, vehicle_speed: ArrayLike | None = None) -> BatchSample:
+        """Restart every launch (speeds in rad/s and m/s, scalars or arrays; default from the params)."""
+        w_e = self.initial_engine_speed.copy() if engine_speed is None else np.broadcast_to(
+            np.asarray(engine_speed, dtype=float), (self.n,)).copy()
+        v = self.initial_vehicle_speed.copy() if vehicle_speed is None else np.broadcast_to(
+            np.asarray(vehicle_speed, dtype=float), (self.n,)).copy()
+        if not np.all(np.isfinite(w_e) & (w_e >= 0.0)):
+            raise ValueError("engine_speed must be finite and >= 0")
+        if not np.all(np.isfinite(v)):
+            raise ValueError("vehicle_speed must be finite")
+        z = np.zeros((self.n, NZ))
+        z[:, W_E] = w_e
+        z[:, W_V] = v / self.wheel_radius
+        z[:, W_C] = self.gear_ratio * z[:, W_V]
+        z[:, LOAD] = self.load
+        self.k = 0
+        self.events: list[BatchEvent] = []
+        self.switches = np.zeros(self.n, dtype=np.int64)
+        self.stalled = w_e < self.stall_speed
+        self.engine = np.where(self.stalled, np.where(w_e > 0.0, STALLED, STOPPED), RUNNING)
+        z[:, FRIC] = np.where(self.engine != RUNNING, -self.engine_friction, 0.0)
+        sigma = np.where(self.engine == STOPPED, 0.0, w_e) - z[:, W_C]
+        sigma[np.abs(sigma) <= 1e-12 * np.maximum(1.0, w_e)] = 0.0
+        self.clutch = np.where(sigma > 0.0, SLIP_POSITIVE, np.where(sigma < 0.0, SLIP_NEGATIVE, STICK))
+        stuck = self.clutch == STICK
+        z[stuck, W_C] = np.where(self.engine[stuck] == STOPPED, 0.0, w_e[stuck])
+        torque = self._carried(z)
+        breaks = stuck & (np.abs(torque) > self.static_gain * z[:, CAP] + self.tolerance)
+        self.clutch[breaks] = np.where(torque[breaks] > 0.0, SLIP_POSITIVE, SLIP_NEGATIVE)
+        self.z = z
+        self._all = np.arange(self.n)
+        self.work = np.zeros((self.n, 5))
+        self._energy0 = self._stored(z)
+        self._near = self._near_boundary(z, np.arange(self.n))
+        self._sample = self._make_sample()
+        return self._sample
+
+    @property
+    def stamp_ns(self) -> int:
+        return self.k * self.dt_ns
+
+    def sample(self) -> BatchSample:
+        return self._sample
+
+    def energy(self) -> dict[str, NDArray[np.float64]]:
+        """Energy account per launch (J), keys as the fields of :class:`clutch_ros.plant.driveline.EnergyAccount`."""
+        kinetic, spring = self._stored(self.z)
+        e, c, d, r, f = self.work.T
+        dk, ds = kinetic - self._energy0[0], spring - self._energy0[1]
+        return {"engine_work": e, "clutch_dissipation": c, "kinetic": dk, "spring": ds, "damping_loss": d,
+                "tyre_loss": np.zeros(self.n), "road_loss": r, "engine_friction_loss": f,
+                "residual": e - c - dk - ds - d - r - f}
+
+    def _stored(self, z: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        kinetic = 0.5 * np.einsum("nj,nj->n", self.inertia, z[:, [W_E, W_C, W_V]] ** 2)
+        return kinetic, 0.5 * z[:, T_S] ** 2 / self.shaft_stiffness
+
+    def _carried(self, z: NDArray[np.float64], idx: NDArray[np.intp] | None = None) -> NDArray[np.float64]:
+        idx = np.arange(self.n) if idx is None else idx
+        coeff = self.carried[self.group[idx], (self.engine[idx] == STOPPED).astype(int)]
+        return np.einsum("nj,nj->n", coeff, z)
+
+    def _clutch_torque(self, z: NDArray[np.float64], idx: NDArray[np.intp]) -> NDArray[np.float64]:
+        clutch = self.clutch[idx]
+        slip = np.where(clutch == SLIP_POSITIVE, 1.0, -1.0) * self.gain[idx] * z[:, CAP]
+        return np.where(clutch == STICK, self._carried(z, idx), slip)
+
+    def _powers(self, z: NDArray[np.float64], idx: NDArray[np.intp]) -> NDArray[np.float64]:
+        w_e = z[:, W_E]
+        twist_rate = z[:, W_C] / self.gear_ratio[idx] - z[:, W_V]
+        return np.stack([z[:, T_E] * w_e, self._clutch_torque(z, idx) * (w_e - z[:, W_C]),
+                         self.shaft_damping[idx] * twist_rate**2, self.load[idx] * z[:, W_V],
+                         -z[:, FRIC] * w_e], axis=1)
+
+    def _guards(self, z: NDArray[np.float64], idx: NDArray[np.intp]) -> NDArray[np.float64]:
+        m = self.clutch[idx] + 3 * self.engine[idx]
+        g = self.group[idx]
+        return _apply(self.guard, g, m, z) + self.offset[g, m]
+
+    def _near_boundary(self, z: NDArray[np.float64], idx: NDArray[np.intp]) -> NDArray[np.bool_]:
+        m = self.clutch[idx] + 3 * self.engine[idx]
+        return np.any(self._guards(z, idx) < self.near[self.group[idx], m], axis=1)
+
+    def _make_sample(self) -> BatchSample:
+        z = self.z
+        idx = np.arange(self.n)
+        twist_rate = z[:, W_C] / self.gear_ratio - z[:, W_V]
+        dw_v = (z[:, T_S] + self.shaft_damping * twist_rate - self.load) / self.vehicle_inertia
+        return BatchSample(
+            stamp_ns=self.k * self.dt_ns, engine_speed=z[:, W_E].copy(), clutch_speed=z[:, W_C].copy(),
+            wheel_speed=z[:, W_V].copy(), engine_torque=z[:, T_E].copy(),
+            clutch_torque=self._clutch_torque(z, idx), shaft_torque=z[:, T_S].copy(),
+            clutch_capacity=self.gain * z[:, CAP], clutch_demand=z[:, DEM].copy(),
+            vehicle_speed=z[:, W_V] * self.wheel_radius, vehicle_accel=dw_v * self.wheel_radius,
+            locked=self.clutch == STICK, stalled=self.stalled.copy())
+
+    # -- stepping --------------------------------------------------------------------------
+    def step(self, clutch_demand: ArrayLike, engine_request: ArrayLike) -> BatchSample:
+        """Hold the commands (Nm, scalars or shape ``(n,)``) for one sample and advance ``sample_time``."""
+        clutch = np.broadcast_to(np.asarray(clutch_demand, dtype=float), (self.n,))
+        engine = np.broadcast_to(np.asarray(engine_request, dtype=float), (self.n,))
+        for name, value in (("clutch_demand", clutch), ("engine_request", engine)):
+            bad = np.flatnonzero(~np.isfinite(value))
+            if bad.size:
+                raise ValueError(f"{name} must be finite; launch {int(bad[0])} has {value[bad[0]]!r}")
+        z = self.z
+        goal = np.clip(clutch, 0.0, self.clutch_torque_max)
+        step = self.clutch_rate_max * self.dt
+        next_demand = z[:, DEM] + np.clip(goal - z[:, DEM], -step, step)
+        z[:, RATE] = (next_demand - z[:, DEM]) / self.dt
+        stall = ~self.stalled & (z[:, W_E] < self.stall_speed)
+        if np.any(stall):
+            self._stall(np.flatnonzero(stall))
+        w_e = z[:, W_E]
+        request = engine + np.where(w_e < self.idle_speed, self.idle_gain * (self.idle_speed - w_e), 0.0)
+        request = np.minimum(request, self._torque_limit(w_e))
+        request = np.maximum(request, self.engine_torque_min)
+        z[:, U_E] = np.where(self.stalled, 0.0, request)
+        for j in range(self.substeps):
+            self._substep(self.k * self.dt + j * self.h)
+        self.z[:, DEM] = next_demand
+        self.k += 1
+        self._sample = self._make_sample()
+        return self._sample
+
+    def _stall(self, idx: NDArray[np.intp]) -> None:
+        z = self.z
+        self.stalled[idx] = True
+        z[idx, T_E] = 0.0
+        stopped = z[idx, W_E] <= 0.0
+        self.engine[idx] = np.where(stopped, STOPPED, STALLED)
+        z[idx[stopped], W_E] = 0.0
+        z[idx, FRIC] = -self.engine_friction[idx]
+        self._near[idx] = True
+        self.events += [BatchEvent(int(n), self.k * self.dt, "stall") for n in idx]
+
+    def _substep(self, t0: float) -> None:
+        z = self.z
+        m = self.clutch + 3 * self.engine
+        located = self._near.copy()
+        everyone = not located.any()
+        regular = self._all if everyone else np.flatnonzero(~located)
+        if regular.size:
+            z0 = z if everyone else z[regular]
+            z1 = _apply(self.E, self.group[regular], m[regular], z0)
+            stuck = self.clutch[regular] == STICK
+            z1[stuck, W_C] = z1[stuck, W_E]
+            guards = self._guards(z1, regular)
+            margin_slot = stuck[:, None] & (np.arange(GUARDS) < 2)[None, :]
+            tripped = np.any(np.where(margin_slot, guards < 0.0, guards <= 0.0), axis=1)
+            near = np.any(guards < self.near[self.group[regular], m[regular]], axis=1)
+            if not tripped.any():
+                self.work[regular] += 0.5 * self.h * (self._powers(z0, regular) + self._powers(z1, regular))
+                z[regular] = z1
+                self._near[regular] = near
+            else:
+                keep = ~tripped
+                ok = regular[keep]
+                self.work[ok] += 0.5 * self.h * (self._powers(z0[keep], ok) + self._powers(z1[keep], ok))
+                z[ok] = z1[keep]
+                self._near[ok] = near[keep]
+                located[regular[tripped]] = True
+        idx = np.flatnonzero(located)
+        if idx.size:
+            self._near[idx] = self._located(idx, t0) > 0
+
+    def _located(self, idx: NDArray[np.intp], t0: float) -> NDArray[np.int64]:
+        """Advance launches ``idx`` one substep on the Taylor series, switching at located guards."""
+        z = self.z[idx].copy()
+        remaining = np.full(idx.size, self.h)
+        events = np.zeros(idx.size, dtype=np.int64)
+        active = np.arange(idx.size)
+        K = self.order
+        powers = np.arange(K + 1)
+        while active.size:
+            launches = idx[active]
+            m = self.clutch[launches] + 3 * self.engine[launches]
+            g = self.group[launches]
+            M = self.M[g, m]
+            P = np.empty((active.size, K + 1, NZ))
+            P[:, 0] = z[active]
+            for k in range(1, K + 1):
+                P[:, k] = np.einsum("nij,nj->ni", M, P[:, k - 1]) / k
+            coeffs = np.einsum("nsj,nkj->nsk", self.guard[g, m], P)
+            coeffs[:, :, 0] += self.offset[g, m]
+            span = remaining[active]
+            tau = _first_crossings(coeffs.reshape(-1, K + 1), np.repeat(span, GUARDS)).reshape(-1, GUARDS)
+            tau[events[active] >= self.MAX_EVENTS_PER_SUBSTEP] = np.inf
+            which = np.argmin(tau, axis=1)
+            first = tau[np.arange(active.size), which]
+            hit = first <= span
+            step = np.where(hit, first, span)
+            z_end = np.einsum("nk,nkj->nj", step[:, None] ** powers[None, :], P)
+            self.work[launches] += 0.5 * step[:, None] * (self._powers(z[active], launches)
+                                                          + self._powers(z_end, launches))
+            z[active] = z_end
+            remaining[active] -= step
+            done = ~hit | (remaining[active] <= 0.0)
+            switching = active[hit]
+            if switching.size:
+                t_event = t0 + self.h - remaining[switching]
+                z[switching] = self._switch(idx[switching], z[switching], which[hit], t_event)
+                events[switching] += 1
+            active = active[~done]
+        self.z[idx] = z
+        self.switches[idx] += events
+        return events
+
+    def _switch(self, launches: NDArray[np.intp], z: NDArray[np.float64], slot: NDArray[np.intp],
+                times: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Vectorised mode switches, with the rules of :meth:`ReducedDriveline._switch`."""
+        z = z.copy()
+        clutch = self.clutch[launches]
+        kinds = np.empty(launches.size, dtype=object)
+        stop = slot == 2
+        if np.any(stop):
+            n = launches[stop]
+            self.engine[n] = STOPPED
+            zs = z[stop]
+            zs[:, W_E] = 0.0
+            zs[clutch[stop] == STICK, W_C] = 0.0
+            z[stop] = zs
+            kinds[stop] = "engine_stop"
+            torque = self._carried(zs, n)
+            breaks = (clutch[stop] == STICK) & (np.abs(torque) > self.static_gain[n] * zs[:, CAP] + self.tolerance[n])
+            self.clutch[n[breaks]] = np.where(torque[breaks] > 0.0, SLIP_POSITIVE, SLIP_NEGATIVE)
+        breakaway = ~stop & (clutch == STICK)
+        if np.any(breakaway):
+            self.clutch[launches[breakaway]] = np.where(slot[breakaway] == 0, SLIP_POSITIVE, SLIP_NEGATIVE)
+            kinds[breakaway] = "breakaway"
+        lock = ~stop & (clutch != STICK)
+        if np.any(lock):
+            n = launches[lock]
+            zl = z[lock]
+            zl[:, W_C] = np.where(self.engine[n] == STOPPED, 0.0, zl[:, W_E])
+            z[lock] = zl
+            self.clutch[n] = STICK
+            torque = self._carried(zl, n)
+            holds = np.abs(torque) <= self.static_gain[n] * zl[:, CAP] + self.tolerance[n]
+            new = np.where(torque > 0.0, SLIP_POSITIVE, SLIP_NEGATIVE)
+            reverse = ~holds & (new != clutch[lock])
+            self.clutch[n[reverse]] = new[reverse]
+            kinds[lock] = np.where(reverse, "reversal", "lock")
+        for n, t, kind in zip(launches, times, kinds):
+            self.events.append(BatchEvent(int(n), float(t), str(kind)))
+        return z
+
+
+def _apply(table: NDArray[np.float64], group: NDArray[np.intp], mode: NDArray[np.intp],
+           z: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Row-wise ``table[group, mode] @ z``, one matrix product per (group, mode) pair in use."""
+    key = group * len(MODES) + mode
+    pairs = np.unique(key)
+    if pairs.size * 16 > key.size:
+        return np.einsum("nij,nj->ni", table[group, mode], z)
+    out = np.empty((z.shape[0], table.shape[2]))
+    for pair in pairs:
+        rows = key == pair
+        out[rows] = z[rows] @ table[pair // len(MODES), pair % len(MODES)].T
+    return out
+
+
+def _first_crossings(c: NDArray[np.float64], duration: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Vectorised :func:`clutch_ros.plant.reduced._first_crossing`: earliest zero of each row's
+    polynomial in ``[0, duration]``, ``inf`` where it stays positive."""
+    N, K1 = c.shape
+    c = c.copy()
+    scale = np.max(np.abs(c) * duration[:, None] ** np.arange(K1)[None, :], axis=1)
+    scale[scale == 0.0] = 1.0
+    out = np.full(N, np.inf)
+    tiny = 1e-13 * scale
+    negative = c[:, 0] < -tiny
+    out[negative] = 0.0
+    zero = (np.abs(c[:, 0]) <= tiny) & ~negative
+    if np.any(zero):  # g = t q(t): judge by q
+        c[zero, :-1] = c[zero, 1:]
+        c[zero, -1] = 0.0
+        immediate = zero & (c[:, 0] <= 0.0) & (np.abs(c[:, 0]) * duration > tiny)
+        out[immediate] = 0.0
+    search = np.flatnonzero(~np.isfinite(out))
+    if search.size == 0:
+        return out
+    cs, ds = c[search], duration[search]
+    ts = ds[:, None] * (np.arange(1, GRID + 1) / GRID)[None, :]
+    values = _polyval(cs, ts)
+    below = values <= 0.0
+    crossed = np.any(below, axis=1)
+    rows = np.flatnonzero(crossed)
+    if rows.size == 0:
+        return out
+    j = np.argmax(below[rows], axis=1)
+    hi = ts[rows, j]
+    lo = np.where(j > 0, ts[rows, np.maximum(j - 1, 0)], 0.0)
+    cr = cs[rows]
+    for _ in range(BISECTIONS):
+        mid = 0.5 * (lo + hi)
+        positive = _polyval(cr, mid[:, None])[:, 0] > 0.0
+        lo = np.where(positive, mid, lo)
+        hi = np.where(positive, hi, mid)
+    out[search[rows]] = 0.5 * (lo + hi)
+    return out
+
+
+def _polyval(c: NDArray[np.float64], t: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Row-wise polynomial values: ``c`` (N, K+1) ascending, ``t`` (N, T)."""
+    value = np.zeros_like(t)
+    for k in range(c.shape[1] - 1, -1, -1):
+        value = value * t + c[:, k:k + 1]
+    return value
+

@@ -1,0 +1,290 @@
+"""``clutch_ros launch``: one launch through the real nodes, each in its own process.
+
+Starts the recorder, reference, controller and plant as separate processes so
+every message crosses real DDS, waits for the plant to finish the launch,
+stops the other nodes in order with SIGINT (the recorder last), then prints the
+launch metrics and writes a figure next to the bag.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import yaml
+
+from clutch_ros import __version__
+from clutch_ros.control.base import strategy_names
+from clutch_ros.core.params import RPM
+from clutch_ros.core.topics import TOPICS
+
+NODE_ORDER = ("recorder", "reference", "controller", "plant")
+"""Start order; the stop order is the reverse, with the plant ending by itself."""
+
+
+LOCKSTEP_COMMAND_TIMEOUT = 1.0
+"""Fail-safe time-out (s, wall clock) the launcher gives a lock-step plant."""
+
+
+class LaunchError(RuntimeError):
+    """A node failed; the message names it."""
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="clutch_ros launch", description=__doc__.splitlines()[0])
+    parser.add_argument("--controller", default="pwlq", choices=strategy_names() + ["open_loop"],
+                        help="control strategy; open_loop drives the plant through a fixed profile (default pwlq)")
+    parser.add_argument("--duration", type=float, default=3.0, help="simulated launch duration in s (default 3)")
+    parser.add_argument("--bag", type=Path, help="bag directory to write (default bags/<time>_<controller>)")
+    parser.add_argument("--mu", type=float, help="true clutch friction coefficient of the plant")
+    parser.add_argument("--engine-rpm", type=float, help="initial engine speed in rpm (default 2000)")
+    parser.add_argument("--plant", choices=("reduced", "extended"), default="reduced", help="plant model")
+    parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="plant clocking")
+    parser.add_argument("--params-file", type=Path, action="append", default=[],
+                        help="ROS parameter file passed to every node (repeatable)")
+    parser.add_argument("--no-plot", action="store_true", help="skip the figure")
+    parser.add_argument("--json", action="store_true", help="print the metrics as JSON instead of a table")
+    parser.add_argument("--timeout", type=float, default=0.0,
+                        help="wall-clock limit for the whole launch in s (default: 60 s plus 4x the duration)")
+    return parser
+
+
+def _ros_environment() -> dict[str, str]:
+    env = os.environ.copy()
+    env.setdefault("ROS_DOMAIN_ID", str(random.randint(30, 200)))
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    return env
+
+
+def node_arguments(args: argparse.Namespace, bag: Path, config: dict[str, object]) -> dict[str, list[str]]:
+    """The command line of each node: ``clutch_ros <node> --ros-args ...``."""
+    common: list[str] = []
+    for path in args.params_file:
+        common += ["--params-file", str(path)]
+    plant = ["-p", f"mode:={args.mode}", "-p", f"duration:={float(args.duration)}",
+             "-p", f"plant_model:={args.plant}"]
+    if args.mode == "lockstep":
+        # In lock-step the time-out is wall-clock: a loaded machine must not turn a
+        # slow answer into a fail-safe step and so change the simulated launch.
+        plant += ["-p", f"command_timeout:={LOCKSTEP_COMMAND_TIMEOUT}"]
+    if args.mu is not None:
+        plant += ["-p", f"clutch_mu:={float(args.mu)}"]
+    if args.engine_rpm is not None:
+        plant += ["-p", f"initial_engine_speed:={float(args.engine_rpm) * RPM}"]
+    open_loop = args.controller == "open_loop"
+    plant += ["-p", f"open_loop:={'true' if open_loop else 'false'}",
+              "-p", f"wait_for_subscribers:={1 if open_loop else 2}"]
+    controller = ["-p", f"strategy:={'pwlq' if open_loop else args.controller}"]
+    # Overrides are parsed as YAML: quote the JSON so it stays one string.
+    quoted = yaml.safe_dump(json.dumps(config), default_style="'", width=1 << 20).strip().removesuffix("...").strip()
+    ready = [t.name for t in TOPICS if t.publisher in ("controller", "reference")
+             and not (open_loop and t.publisher == "controller")]
+    recorder = ["-p", f"bag:={bag}", "-p", f"run_config:={quoted}",
+                "-p", "ready_topics:=[" + ",".join(f"'{t}'" for t in ready) + "]"]
+    commands = {
+        "recorder": recorder,
+        "reference": [],
+        "controller": controller,
+        "plant": plant,
+    }
+    if open_loop:
+        del commands["controller"]
+    return {name: [name, "--ros-args", *common, *extra] for name, extra in commands.items()}
+
+
+class Stack:
+    """The node processes of one launch."""
+
+    def __init__(self, log_dir: Path, env: dict[str, str]) -> None:
+        self.log_dir = log_dir
+        self.env = env
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self.logs: dict[str, Path] = {}
+
+    def start(self, name: str, argv: list[str]) -> None:
+        log = self.log_dir / f"{name}.log"
+        self.logs[name] = log
+        with open(log, "wb") as out:
+            self.procs[name] = subprocess.Popen([sys.executable, "-m", "clutch_ros", *argv], stdout=out,
+                                                stderr=subprocess.STDOUT, env=self.env, start_new_session=True)
+
+    def failed(self) -> list[tuple[str, int]]:
+        return [(n, p.returncode) for n, p in self.procs.items() if p.poll() is not None and p.returncode != 0]
+
+    def stop(self, name: str, timeout: float = 10.0) -> int:
+        proc = self.procs[name]
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+                return -signal.SIGKILL
+        return proc.returncode
+
+    def kill_all(self) -> None:
+        for proc in self.procs.values():
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+
+    def tail(self, name: str, lines: int = 15) -> str:
+        try:
+            return "\n".join(self.logs[name].read_text(errors="replace").splitlines()[-lines:])
+        except OSError:
+            return ""
+
+
+def wait_for_graph(env: dict[str, str], expected: Sequence[str], stack: Stack, timeout: float) -> None:
+    """Wait until every expected node has joined the ROS graph (checked from a private context)."""
+    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION")})
+    import rclpy
+    from rclpy.context import Context
+
+    context = Context()
+    rclpy.init(context=context, args=[])
+    try:
+        node = rclpy.create_node("clutch_ros_launcher", context=context)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            names = set(node.get_node_names())
+            if set(expected) <= names:
+                time.sleep(0.3)
+                return
+            failed = stack.failed()
+            if failed:
+                raise LaunchError(_failure_text(stack, failed))
+            time.sleep(0.05)
+        missing = sorted(set(expected) - set(node.get_node_names()))
+        raise LaunchError(f"node(s) {', '.join(missing)} did not join the ROS graph within {timeout:.0f} s")
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=context)
+
+
+def wait_for_log(stack: Stack, name: str, text: str, timeout: float) -> None:
+    """Wait until node ``name`` has logged ``text``: the recorder says so once it sees every publisher."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if text in stack.tail(name, lines=200):
+            return
+        failed = stack.failed()
+        if failed:
+            raise LaunchError(_failure_text(stack, failed))
+        time.sleep(0.05)
+    raise LaunchError(f"node '{name}' did not log {text!r} within {timeout:.0f} s")
+
+
+def _failure_text(stack: Stack, failed: list[tuple[str, int]]) -> str:
+    parts = []
+    for name, code in failed:
+        parts.append(f"node '{name}' exited with code {code}:\n{stack.tail(name)}")
+    return "\n".join(parts)
+
+
+def run(args: argparse.Namespace) -> int:
+    stamp = dt.datetime.now().strftime("%Y%m%d_%H%M%S")
+    bag = args.bag or Path("bags") / f"{stamp}_{args.controller}"
+    if bag.exists():
+        print(f"clutch_ros launch: {bag} exists already; choose another --bag", file=sys.stderr)
+        return 2
+    bag.parent.mkdir(parents=True, exist_ok=True)
+    config = {"controller": args.controller, "duration": args.duration, "mu": args.mu, "plant": args.plant,
+              "mode": args.mode, "engine_rpm": args.engine_rpm, "params_files": [str(p) for p in args.params_file],
+              "version": __version__}
+    env = _ros_environment()
+    env.setdefault("ROS_LOG_DIR", tempfile.mkdtemp(prefix="clutch_ros_log_"))
+    commands = node_arguments(args, bag, config)
+    log_dir = Path(tempfile.mkdtemp(prefix="clutch_ros_launch_"))
+    stack = Stack(log_dir, env)
+    timeout = args.timeout or 60.0 + 4.0 * args.duration
+    start = time.monotonic()
+    try:
+        others = [n for n in NODE_ORDER if n in commands and n != "plant"]
+        for name in others:
+            stack.start(name, commands[name])
+        wait_for_graph(env, others, stack, timeout=60.0)
+        wait_for_log(stack, "recorder", "ready:", timeout=60.0)
+        stack.start("plant", commands["plant"])
+        plant = stack.procs["plant"]
+        while plant.poll() is None:
+            failed = stack.failed()
+            if failed:
+                raise LaunchError(_failure_text(stack, failed))
+            if time.monotonic() - start > timeout:
+                raise LaunchError(f"node 'plant' did not finish the launch within {timeout:.0f} s")
+            time.sleep(0.05)
+        if plant.returncode != 0:
+            raise LaunchError(_failure_text(stack, [("plant", plant.returncode)]))
+        time.sleep(0.3)
+        for name in reversed(others):
+            code = stack.stop(name)
+            if code != 0:
+                raise LaunchError(_failure_text(stack, [(name, code)]))
+    except LaunchError as exc:
+        stack.kill_all()
+        print(f"clutch_ros launch failed: {exc}\n(node logs in {log_dir})", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        for name in ("plant", *reversed(NODE_ORDER[:-1])):
+            if name in stack.procs:
+                stack.stop(name)
+        print("clutch_ros launch: interrupted; nodes stopped", file=sys.stderr)
+        return 130
+    wall = time.monotonic() - start
+    return report(bag, args, wall)
+
+
+def report(bag: Path, args: argparse.Namespace, wall: float) -> int:
+    """Metrics table (or JSON) and figure of the bag just written."""
+    from clutch_ros.analysis.analyze import load_trace_or_exit
+    from clutch_ros.analysis.metrics import format_metrics_table, launch_metrics
+
+    if args.controller == "open_loop":
+        # No controller ran, so there are no commands to require.
+        from clutch_ros.bag import BagError, load_trace
+
+        try:
+            trace = load_trace(bag)
+        except BagError as exc:
+            print(f"clutch_ros launch: {bag}: {exc}", file=sys.stderr)
+            return 1
+    else:
+        trace = load_trace_or_exit(bag)
+        if trace is None:
+            return 1
+    metrics = launch_metrics(trace)
+    metrics["wall_time_s"] = round(wall, 2)
+    if args.json:
+        print(json.dumps(metrics))
+    else:
+        print(f"launch: controller {args.controller}, plant {args.plant}, mode {args.mode}, bag {bag}")
+        print(format_metrics_table({bag.name: metrics}))
+    if not args.no_plot:
+        from clutch_ros.analysis.plots import launch_figure
+
+        figure = bag / "launch.png"
+        launch_figure(trace, figure, title=f"{args.controller} ({args.plant}, mu {args.mu or 'default'})")
+        print(f"figure: {figure}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    if args.duration <= 0:
+        print("clutch_ros launch: --duration must be positive", file=sys.stderr)
+        return 2
+    return run(args)
