@@ -1,4 +1,4 @@
-# Drive-shaft torque reference (clutch_ros.reference.ReferenceParams), node 'reference'.
+# Drive-shaft torque reference (clutch_ros.control.reference.ReferenceParams), node 'reference'.
 # The defaults: an S-curve to 1000 Nm in 0.8 s, about 100 Nm of engine torque once locked.
 reference:
   ros__parameters:
