@@ -1,11 +1,11 @@
 # Two entry points for a fresh clone:
 #   make launch   set up .venv from PyPI and run one launch through the ROS nodes
-#   make test     set up .venv from PyPI and run the whole test suite
+#   make test     set up .venv from PyPI, run ruff and mypy, and the whole test suite
 VENV ?= .venv
 PY := $(VENV)/bin/python
 PIP_VERSION := 26.3
 
-.PHONY: launch test setup install bench clean
+.PHONY: launch test lint setup install bench clean
 
 $(VENV)/.requirements: requirements.txt
 	python3 -m venv $(VENV)
@@ -23,7 +23,10 @@ install: setup
 launch: install
 	$(VENV)/bin/clutch_ros launch
 
+# The linter and the type checker run first: a finding fails the suite.
 test: install
+	$(PY) -m ruff check .
+	$(PY) -m mypy
 	$(PY) -m pytest -q
 
 bench: install

@@ -1,4 +1,4 @@
-"""``clutch_ros analyze BAG...``: launch metrics (SPEC section 6) and figures from recorded bags.
+"""``clutch_ros analyze BAG...``: launch metrics (docs/metrics.md) and figures from recorded bags.
 
 One bag prints a metrics table (or, with ``--json``, one JSON object); several
 bags print side by side (or a JSON list). ``--plot out.png`` writes the launch
@@ -67,7 +67,7 @@ def read_trace(path: Path, *, allow_truncated: bool = False, lock_band: float | 
 
 def analyze_bag(path: Path, *, allow_truncated: bool = False,
                 lock_band: float | None = None) -> tuple[RunTrace, dict[str, Any]]:
-    """Trace and SPEC section 6 metrics of one bag."""
+    """Trace and launch metrics (docs/metrics.md) of one bag."""
     from clutch_ros.analysis.metrics import MetricsError, launch_metrics
 
     trace = read_trace(path, allow_truncated=allow_truncated, lock_band=lock_band)

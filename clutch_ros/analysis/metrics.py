@@ -1,4 +1,4 @@
-"""Launch metrics (SPEC section 6) from a closed-loop trace.
+"""Launch metrics (docs/metrics.md) from a closed-loop trace.
 
 One function, :func:`launch_metrics`, serves the headless simulator, the batch
 sweeps and the MCAP analysis. It reads the aligned arrays of a
@@ -87,7 +87,7 @@ METRIC_KEYS: tuple[str, ...] = (
     "infeasible_steps",
     "fallback_steps",
 )
-"""The keys SPEC section 6 requires, in its order."""
+"""The keys docs/metrics.md defines, in its order."""
 
 EXTRA_KEYS: tuple[str, ...] = (
     "stall_margin_rpm",
@@ -251,7 +251,7 @@ def _acceleration(trace: Any, time: NDArray[np.float64], wheel_radius: float, wi
 def launch_metrics(trace: Any, *, lock_band: float | None = None, stall_speed: float | None = None,
                    wheel_radius: float | None = None, jerk_window_s: float = 0.09,
                    settle_delay_s: float = 0.2) -> dict[str, Any]:
-    """The SPEC section 6 launch metrics of one trace.
+    """The launch metrics of one trace (docs/metrics.md).
 
     Parameters
     ----------

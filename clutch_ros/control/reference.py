@@ -85,22 +85,28 @@ class ReferenceParams(ParamsBase):
     node_name: ClassVar[str] = "reference"
 
     profile: str = spec("s_curve", "reference profile", choices=("s_curve", "pedal", "step"))
-    target_torque: float = spec(1000.0, "final drive-shaft torque of the s_curve and step profiles", unit="Nm", lo=0.0, hi=5000.0)
-    rise_time: float = spec(0.8, "duration of the s_curve rise (stretched to respect the limits)", unit="s", lo=0.01, hi=20.0)
+    target_torque: float = spec(1000.0, "final drive-shaft torque of the s_curve and step profiles", unit="Nm", lo=0.0,
+                                hi=5000.0)
+    rise_time: float = spec(0.8, "duration of the s_curve rise (stretched to respect the limits)", unit="s", lo=0.01,
+                            hi=20.0)
     step_smoothing: float = spec(0.05, "duration of the smoothed step", unit="s", lo=0.001, hi=5.0)
     start_delay: float = spec(0.0, "time from the launch start to the start of the rise", unit="s", lo=0.0, hi=60.0)
     pedal: float = spec(0.85, "accelerator pedal position used when none is received", unit="", lo=0.0, hi=1.0)
     torque_rate_max: float = spec(3000.0, "limit on r' (about 9 m/s^3 of vehicle jerk)", unit="Nm/s", lo=1.0, hi=1e6)
     torque_accel_max: float = spec(12000.0, "limit on r''", unit="Nm/s^2", lo=1.0, hi=1e8)
-    filter_bandwidth: float = spec(15.0, "pole of the pedal-following filter (four-fold)", unit="rad/s", lo=0.1, hi=500.0)
-    accel_max: float = spec(4.0, "vehicle acceleration asked for at full pedal, before the engine bound", unit="m/s^2", lo=0.0, hi=15.0)
-    torque_reserve: float = spec(0.9, "share of the full-load engine torque the pedal map may claim", unit="", lo=0.1, hi=1.0)
+    filter_bandwidth: float = spec(15.0, "pole of the pedal-following filter (four-fold)", unit="rad/s", lo=0.1,
+                                   hi=500.0)
+    accel_max: float = spec(4.0, "vehicle acceleration asked for at full pedal, before the engine bound", unit="m/s^2",
+                            lo=0.0, hi=15.0)
+    torque_reserve: float = spec(0.9, "share of the full-load engine torque the pedal map may claim", unit="", lo=0.1,
+                                 hi=1.0)
     launch_speed_min: float = spec(1500 * RPM, "engine launch speed at zero pedal", unit="rad/s", lo=50.0, hi=700.0)
     launch_speed_max: float = spec(2000 * RPM, "engine launch speed at full pedal", unit="rad/s", lo=50.0, hi=700.0)
 
     def check(self) -> None:
         if self.launch_speed_max < self.launch_speed_min:
-            raise ParameterError("launch_speed_max", f"{self.launch_speed_max!r} is below launch_speed_min {self.launch_speed_min!r}")
+            raise ParameterError("launch_speed_max",
+                                 f"{self.launch_speed_max!r} is below launch_speed_min {self.launch_speed_min!r}")
 
 
 def smoothstep7(sigma: float) -> tuple[float, float, float, float]:
@@ -232,7 +238,8 @@ class ReferenceGenerator:
         a_cmd = min(max(self._k2 * (v_cmd - r1), -amax), amax)
         return r1, r2, r3, self._k4 * (self._k3 * (a_cmd - r2) - r3)
 
-    def _rk4(self, state: tuple[float, float, float, float], goal: float, h: float) -> tuple[float, float, float, float]:
+    def _rk4(self, state: tuple[float, float, float, float], goal: float, h: float) -> tuple[float, float, float,
+                                                                                             float]:
         f = self._derivative
         k1 = f(state, goal)
         k2 = f(tuple(s + 0.5 * h * d for s, d in zip(state, k1)), goal)  # type: ignore[arg-type]

@@ -24,12 +24,18 @@ class ControllerParams(ParamsBase):
     node_name: ClassVar[str] = "controller"
 
     strategy: str = spec("pwlq", "launch control strategy", choices=tuple(STRATEGIES))
-    lock_band: float = spec(0.5, "slip speed below which the clutch counts as stuck (eta)", unit="rad/s", lo=0.0, hi=50.0)
-    lock_confirm_samples: int = spec(3, "consecutive samples inside the band before the clutch counts as locked", lo=1, hi=100)
-    clamp_rate: float = spec(780.0, "rate at which the clutch demand ramps to full clamp after lock-up", unit="Nm/s", lo=0.0, hi=1e5)
-    switch_clutch_rate: float = spec(780.0, "clutch demand rate limit while a strategy switch blends in", unit="Nm/s", lo=1.0, hi=1e5)
-    switch_engine_rate: float = spec(1000.0, "engine request rate limit while a strategy switch blends in", unit="Nm/s", lo=1.0, hi=1e5)
-    stall_guard_speed: float = spec(75.4, "engine speed the stall guard defends while the clutch slips (0 turns it off); "
+    lock_band: float = spec(0.5, "slip speed below which the clutch counts as stuck (eta)", unit="rad/s", lo=0.0,
+                            hi=50.0)
+    lock_confirm_samples: int = spec(3, "consecutive samples inside the band before the clutch counts as locked", lo=1,
+                                     hi=100)
+    clamp_rate: float = spec(780.0, "rate at which the clutch demand ramps to full clamp after lock-up", unit="Nm/s",
+                             lo=0.0, hi=1e5)
+    switch_clutch_rate: float = spec(780.0, "clutch demand rate limit while a strategy switch blends in", unit="Nm/s",
+                                     lo=1.0, hi=1e5)
+    switch_engine_rate: float = spec(1000.0, "engine request rate limit while a strategy switch blends in", unit="Nm/s",
+                                     lo=1.0, hi=1e5)
+    stall_guard_speed: float = spec(75.4,
+                                    "engine speed the stall guard defends while the clutch slips (0 turns it off); "
                                     "the default, 720 rpm, is below the engine speed of a nominal launch",
                                     unit="rad/s", lo=0.0, hi=300.0)
     stall_guard_horizon: float = spec(0.1, "time constant of the engine speed's approach to the guard speed",

@@ -1,6 +1,6 @@
 """Plain data that crosses block boundaries: measurements, references, commands.
 
-These are the arrays of the ROS messages in the SPEC section 4 contract, as
+These are the arrays of the ROS messages in the docs/interface.md contract, as
 Python objects. Nodes convert messages to and from these; the core never sees
 a message.
 """
@@ -79,10 +79,6 @@ class Command:
 
     clutch_torque: float
     engine_torque: float
-
-    def is_valid(self) -> bool:
-        return (math.isfinite(self.clutch_torque) and math.isfinite(self.engine_torque)
-                and self.clutch_torque >= 0.0)
 
 
 @dataclasses.dataclass(frozen=True, slots=True)

@@ -120,11 +120,6 @@ class EnergyAccount:
     engine_friction_loss: float
     residual: float
 
-    @property
-    def relative_residual(self) -> float:
-        """``residual`` over the engine work (0 when no work was done)."""
-        return self.residual / self.engine_work if self.engine_work else 0.0
-
     @classmethod
     def close(cls, *, engine_work: float, clutch_dissipation: float, kinetic: float, spring: float,
               damping_loss: float, tyre_loss: float, road_loss: float,

@@ -1,6 +1,6 @@
 """Reduced driveline core: exact per-mode discretization with located mode switches.
 
-The reduced model of the paper (section 3.2, SPEC section 2) with the clutch
+The reduced model of the paper (section 3.2, docs/plant.md) with the clutch
 actuator, the engine torque lag and a constant wheel load from the road grade,
 ``T_load = m g sin(grade) R_w``. Rolling resistance and air drag, small at
 launch speeds (the paper neglects them here), are left to the extended model. Within one
@@ -49,6 +49,9 @@ __all__ = [
     "STATE_NAMES", "INPUT_NAMES", "RUNNING", "STALLED", "STOPPED",
     "reduced_mechanics", "stuck_clutch_torque", "reduced_rhs", "ReducedDriveline",
 ]
+
+Vector = Sequence[float] | NDArray[np.float64]
+"""A state or input vector: a sequence of floats or a float array."""
 
 STATE_NAMES = ("w_e", "w_c", "w_v", "T_s", "theta_e", "theta_c", "T_e", "capacity", "demand")
 """Reduced state: speeds (rad/s), shaft torque (Nm), angles (rad), engine
@@ -125,7 +128,7 @@ def _slip_sign(clutch: int) -> float:
     return 1.0 if clutch == SLIP_POSITIVE else -1.0
 
 
-def reduced_rhs(x: Sequence[float], u: Sequence[float], *, clutch: int, engine: int,
+def reduced_rhs(x: Vector, u: Vector, *, clutch: int, engine: int,
                 p: DrivelineParams) -> list[float]:
     """Right-hand side ``x' = f(x, u)`` of the reduced plant in one mode.
 
@@ -362,7 +365,7 @@ class ReducedDriveline:
     def sample(self) -> PlantSample:
         return self._sample
 
-    def _stored(self, x: Sequence[float]) -> tuple[float, float]:
+    def _stored(self, x: Vector) -> tuple[float, float]:
         p = self.p
         kinetic = 0.5 * (p.engine_inertia * x[W_E] ** 2 + p.driveline_inertia / p.gear_ratio**2 * x[W_C] ** 2
                          + p.vehicle_inertia * x[W_V] ** 2)
@@ -379,7 +382,7 @@ class ReducedDriveline:
     def _friction(self) -> float:
         return -self.p.engine_friction if self.engine != RUNNING else 0.0
 
-    def _near_boundary(self, x: Sequence[float]) -> bool:
+    def _near_boundary(self, x: Vector) -> bool:
         """Whether a guard of the current mode is within its near band at ``x``."""
         if self.engine == STALLED and x[W_E] < self.near_speed:
             return True
@@ -388,22 +391,22 @@ class ReducedDriveline:
         sigma = (x[W_E] if self.engine != STOPPED else 0.0) - x[W_C]
         return _slip_sign(self.clutch) * sigma < self.near_speed
 
-    def _stuck_torque(self, x: Sequence[float]) -> float:
+    def _stuck_torque(self, x: Vector) -> float:
         return stuck_clutch_torque(x[W_C], x[W_V], x[T_S], engine_torque=x[T_E] + self._friction(),
                                    engine_stopped=self.engine == STOPPED, p=self.p)
 
-    def _clutch_torque(self, x: Sequence[float]) -> float:
+    def _clutch_torque(self, x: Vector) -> float:
         if self.clutch == STICK:
             return self._stuck_torque(x)
         return _slip_sign(self.clutch) * self._gain * x[CAP]
 
-    def _margin_violated(self, x: Sequence[float]) -> bool:
+    def _margin_violated(self, x: Vector) -> bool:
         return abs(self._stuck_torque(x)) > self._static_gain * x[CAP] + self.tolerance
 
     def _inputs(self) -> list[float]:
         return [self.target, self.rate, self.load, self._friction()]
 
-    def _powers(self, x: Sequence[float]) -> tuple[float, float, float, float, float]:
+    def _powers(self, x: Vector) -> tuple[float, float, float, float, float]:
         """Engine, clutch, damping, load and engine-friction power at ``x`` (W)."""
         p = self.p
         w_e = x[W_E]
@@ -503,6 +506,7 @@ class ReducedDriveline:
                 tripped = tripped or w_e <= 0.0
                 near = near or w_e < near_speed
             if tripped:
+                assert mode is not None  # set above, before the first substep of this mode
                 self._near = self._substep_located(self.k * self.dt + j * self.h, mode) > 0
                 w_e, w_c, w_v, T_s, th_e, th_c, T_e, cap, dem = self.x
                 power = self._powers(self.x)

@@ -55,7 +55,7 @@ def received_wall_ns(info: Mapping[str, int]) -> int:
 
 
 def joint_state(sample: object, stamp: int) -> JointState:
-    """``/driveline/joint_states`` from a plant sample (SPEC section 4)."""
+    """``/driveline/joint_states`` from a plant sample (docs/interface.md)."""
     msg = JointState()
     msg.header.stamp = time_msg(stamp)
     msg.name = list(JOINTS)

@@ -7,7 +7,7 @@ configuration and once in ours, and writes into one directory
 
 * one PNG per experiment in the panels of :mod:`clutch_ros.analysis.plots`, and
   comparison overlays;
-* ``REPORT.md``: the SPEC section 6 metrics of every run
+* ``REPORT.md``: the launch metrics (docs/metrics.md) of every run
   (:func:`clutch_ros.analysis.metrics.launch_metrics`), and for each claim of the
   paper the measured evidence for or against it, with a verdict computed
   from the measured numbers by the rule stated next to it;

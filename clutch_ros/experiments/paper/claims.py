@@ -620,7 +620,7 @@ CLAIMS: tuple[tuple[str, str, str, ClaimFunction], ...] = (
      f"supported if at least 5 % of the steps are infeasible or fall back in each of the +/-{DISTURBANCE_TORQUE:g} Nm "
      "engine torque step runs; contradicted if no step run has a larger share than the run without a step",
      _claim_disturbance),
-    ("unstable-100hz", "SPEC 3: the published PWLQ gains are unstable when sampled at 100 Hz.",
+    ("unstable-100hz", "Our measurement: the published PWLQ gains are unstable when sampled at 100 Hz.",
      "supported if the ZOH spectral radius of the published slip loop at 100 Hz exceeds 1", _claim_unstable),
     ("paper-continuous", "The published gains work in continuous time (the paper's own setting).",
      "supported if, in the continuous-time reference, |T_s - r| stays within 5 % of the final reference from 0.8 s "

@@ -33,7 +33,7 @@ DISTURBANCE_START = 0.2
 """Start of the engine torque steps (s after the launch start)."""
 ZOH_RATES_HZ: tuple[int, ...] = (100, 200, 1000, 10000)
 COMFORT_JERK = 10.0
-"""Usual comfort bound on the vehicle jerk (m/s^3, SPEC section 6)."""
+"""Usual comfort bound on the vehicle jerk (m/s^3, docs/metrics.md)."""
 
 
 class PaperError(ValueError):

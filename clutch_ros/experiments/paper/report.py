@@ -146,7 +146,7 @@ def _cell(value: Any) -> str:
 
 
 def metrics_table(keys: Sequence[str], results: Mapping[str, RunResult]) -> str:
-    """A markdown table: one row per metric (SPEC section 6 keys, then the extras), one column per run."""
+    """A markdown table: one row per metric (docs/metrics.md keys, then the extras), one column per run."""
     shown = [k for k in keys if k in results and results[k].ok]
     lines = ["| metric | " + " | ".join(shown) + " |", "|---|" + "---:|" * len(shown)]
     for name in (*METRIC_KEYS, *EXTRA_KEYS):
