@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import warnings
 from pathlib import Path
@@ -11,10 +12,10 @@ import pytest
 
 pytest.importorskip("cvxpy")
 
-from scipy.linalg import solve_discrete_are  # noqa: E402
+from scipy.linalg import solve_discrete_are
 
-from clutch_ros.control.pwlq import DEFAULT_GAINS_FILE  # noqa: E402
-from clutch_ros.control.pwlq_synthesis import (  # noqa: E402
+from clutch_ros.control.pwlq import DEFAULT_GAINS_FILE
+from clutch_ros.control.pwlq_synthesis import (
     PAPER_GAINS,
     PAPER_WEIGHTS,
     PwlqSynthesisParams,
@@ -27,8 +28,8 @@ from clutch_ros.control.pwlq_synthesis import (  # noqa: E402
     synthesize_discrete,
     synthesize_integral,
 )
-from clutch_ros.core.params import DrivelineParams, ParameterError  # noqa: E402
-from clutch_ros.plant.pwa import pwlq_model  # noqa: E402
+from clutch_ros.core.params import DrivelineParams, ParameterError
+from clutch_ros.plant.pwa import pwlq_model
 
 PLANT = DrivelineParams()
 CONFIG = Path(__file__).resolve().parent.parent / "config" / "pwlq.yaml"
@@ -58,7 +59,8 @@ def test_design_model_without_the_actuator_is_the_paper_model() -> None:
     A, B = full.slip.A, full.slip.B
     x = np.array([30.0, 0.1, 500.0, 60.0])
     u = np.array([45.0, 70.0])
-    np.testing.assert_allclose((A @ np.append(x, u[0]) + B @ u)[:4], pwlq_model(PLANT).slip.A @ x + pwlq_model(PLANT).slip.B @ u)
+    paper = pwlq_model(PLANT).slip
+    np.testing.assert_allclose((A @ np.append(x, u[0]) + B @ u)[:4], paper.A @ x + paper.B @ u)
     assert (A @ np.append(x, u[0]) + B @ u)[4] == pytest.approx(0.0)
 
 
@@ -73,16 +75,133 @@ def test_single_cell_lmi_is_the_riccati_solution(config: PwlqSynthesisParams) ->
     assert max(abs(np.linalg.eigvals(A + B @ K))) < 1.0
 
 
+MU_RANGE = (0.15, 0.2, 0.3, 0.4, 0.5)
+"""Friction coefficients at which the README ('Robustness to mu') says the synthesized ``pwlq`` runs."""
+TOLERANCE = 1e-4
+"""Largest LMI violation (scaled units) a solution may have."""
+
+
+def _spectral_radii(params: PwlqSynthesisParams, slip_gain: np.ndarray, stick_gain: np.ndarray,
+                    mu: float) -> tuple[float, float]:
+    """Discrete spectral radii of the slip and stick loops when the clutch transmits mu/mu_nominal of its torque."""
+    from clutch_ros.control import pwlq_synthesis as S
+    from clutch_ros.plant.pwa import LinearMode, zoh
+
+    actuator = slip_gain.shape[1] == 6
+    slip = design_model(PLANT, actuator=actuator).slip
+    A, B = slip.A.copy(), slip.B.copy()
+    if actuator:
+        A[:4, 4] *= mu / PLANT.clutch_mu_nominal
+    else:
+        B[:4, 0] *= mu / PLANT.clutch_mu_nominal
+    sampled = zoh(LinearMode(A, B), params.sample_time)
+    n = A.shape[0]
+    A2, B2 = S._stick_discrete(design_model(PLANT, params.sample_time, actuator=actuator))
+    return (float(max(abs(np.linalg.eigvals(sampled.A + sampled.B @ slip_gain[:, :n])))),
+            float(max(abs(np.linalg.eigvals(A2 + B2 @ stick_gain[:, :n])))))
+
+
+def _check_gains(params: PwlqSynthesisParams, *, max_violation: float, bound: float, slip_gain: np.ndarray,
+                 stick_gain: np.ndarray, mus: tuple[float, ...]) -> tuple[float, float | None]:
+    """The properties every PWLQ synthesis result must have; returns the achieved cost and lock-up time."""
+    assert max_violation < TOLERANCE
+    cost, lock = design_cost(PLANT, params, slip_gain, stick_gain)
+    assert 0.0 < bound <= cost * (1 + 1e-6)
+    assert lock is not None and lock < 1.5
+    for mu in mus:
+        slip, stick = _spectral_radii(params, slip_gain, stick_gain, mu)
+        assert slip < 1.0 and stick < 1.0, (mu, slip, stick)
+    return cost, lock
+
+
 @pytest.mark.parametrize("four_states", [False, True])
 def test_bound_is_below_the_cost_the_gains_achieve(config: PwlqSynthesisParams, four_states: bool) -> None:
     params = config.replace(actuator_model=False) if four_states else config
     solution = synthesize_discrete(PLANT, params)
     assert solution.status in ("optimal", "optimal_inaccurate")
-    assert solution.max_violation < 1e-4
-    cost, lock = design_cost(PLANT, params, solution.slip_gain, solution.stick_gain)
-    assert solution.bound > 0.0
-    assert solution.bound <= cost * (1 + 1e-6)
-    assert lock is not None and lock < 1.5
+    # without the actuator state the clutch loop is stable only up to about nominal friction (module docstring)
+    mus = (0.15, 0.2) if four_states else MU_RANGE
+    _check_gains(params, max_violation=solution.max_violation, bound=solution.bound, slip_gain=solution.slip_gain,
+                 stick_gain=solution.stick_gain, mus=mus)
+    assert {t.name for t in solution.scalings_tried} == {"capped", "typical", "bryson"}
+    measured = [t.max_violation for t in solution.scalings_tried if t.max_violation is not None]
+    assert solution.max_violation == min(measured)
+
+
+def test_committed_gains_have_the_properties_and_match_a_fresh_synthesis(config: PwlqSynthesisParams) -> None:
+    packaged = json.loads(DEFAULT_GAINS_FILE.read_text())
+    synthesis = packaged["synthesis"]
+    slip, stick = np.asarray(packaged["gains"]["slip"]), np.asarray(packaged["gains"]["stick"])
+    cost, lock = _check_gains(config, max_violation=synthesis["max_lmi_violation_scaled"],
+                              bound=synthesis["certified_lower_bound"], slip_gain=slip, stick_gain=stick,
+                              mus=MU_RANGE)
+    assert cost == pytest.approx(synthesis["design_model_closed_loop_cost"], rel=1e-9)
+    assert lock == pytest.approx(synthesis["design_model_lockup_time_s"])
+    fresh = synthesize_discrete(PLANT, config)
+    fresh_cost, fresh_lock = design_cost(PLANT, config, fresh.slip_gain, fresh.stick_gain)
+    assert fresh.bound == pytest.approx(synthesis["certified_lower_bound"], rel=0.02)
+    assert fresh_cost == pytest.approx(cost, rel=0.02)
+    assert fresh_lock is not None and fresh_lock <= lock + 0.05
+
+
+def _forced(monkeypatch: pytest.MonkeyPatch, favoured: str) -> dict[str, object]:
+    """Make every scaling but ``favoured`` look inaccurate: its violation raised by 1 (10^4 tolerances), more
+    than any scaling's own violation (bryson's is about 2e-3 on the four-state model)."""
+    from clutch_ros.control import pwlq_synthesis as S
+
+    solved: dict[str, object] = {}
+    real = S._synthesize_discrete_scaled
+
+    def perturbed(plant, params, Sx, Su, scaling):  # type: ignore[no-untyped-def]
+        solution = real(plant, params, Sx, Su, scaling)
+        solved[scaling] = solution
+        if scaling == favoured:
+            return solution
+        return dataclasses.replace(solution, max_violation=solution.max_violation + 1.0)
+
+    monkeypatch.setattr(S, "_synthesize_discrete_scaled", perturbed)
+    return solved
+
+
+@pytest.mark.parametrize("favoured", ["capped", "typical", "bryson"])
+def test_the_most_accurate_scaling_is_kept(config: PwlqSynthesisParams, monkeypatch: pytest.MonkeyPatch,
+                                          favoured: str) -> None:
+    params = config.replace(actuator_model=False)  # all three scalings solve this one
+    solved = _forced(monkeypatch, favoured)
+    solution = synthesize_discrete(PLANT, params)
+    assert set(solved) == {"capped", "typical", "bryson"}
+    assert solution.scaling == favoured
+    np.testing.assert_array_equal(solution.slip_gain, solved[favoured].slip_gain)  # type: ignore[attr-defined]
+    tried = {t.name: t for t in solution.scalings_tried}
+    assert tried[favoured].max_violation == solution.max_violation
+    assert all(t.max_violation > solution.max_violation + TOLERANCE for n, t in tried.items() if n != favoured)
+
+
+def test_equal_violations_go_to_the_larger_bound_and_failures_are_recorded(
+        config: PwlqSynthesisParams, monkeypatch: pytest.MonkeyPatch) -> None:
+    from clutch_ros.control import pwlq_synthesis as S
+
+    params = config.replace(actuator_model=False)
+    real = S._synthesize_discrete_scaled
+    bounds = {"capped": 1.0, "typical": 3.0}
+
+    def fake(plant, params, Sx, Su, scaling):  # type: ignore[no-untyped-def]
+        if scaling == "bryson":
+            raise S.SynthesisError("Clarabel returned status 'infeasible'")
+        return dataclasses.replace(real(plant, params, Sx, Su, scaling), max_violation=0.0, bound=bounds[scaling])
+
+    monkeypatch.setattr(S, "_synthesize_discrete_scaled", fake)
+    solution = synthesize_discrete(PLANT, params)
+    assert solution.scaling == "typical" and solution.bound == 3.0
+    bryson = [t for t in solution.scalings_tried if t.name == "bryson"]
+    assert len(bryson) == 1 and "infeasible" in bryson[0].status and bryson[0].max_violation is None
+
+    def nan(plant, params, Sx, Su, scaling):  # type: ignore[no-untyped-def]
+        violation = float("nan") if scaling == "capped" else 1e-6
+        return dataclasses.replace(real(plant, params, Sx, Su, scaling), max_violation=violation)
+
+    monkeypatch.setattr(S, "_synthesize_discrete_scaled", nan)
+    assert synthesize_discrete(PLANT, params).scaling != "capped"
 
 
 def test_paper_weights_in_discrete_time(config: PwlqSynthesisParams) -> None:
@@ -90,7 +209,8 @@ def test_paper_weights_in_discrete_time(config: PwlqSynthesisParams) -> None:
     params = config.paper().replace(actuator_model=False)
     solution = synthesize_discrete(PLANT, params)
     model = pwlq_model(PLANT, params.sample_time)
-    K = _dlqr(model.slip.A, model.slip.B, np.diag(PAPER_WEIGHTS["q_slip"]) * 0.01, np.diag(PAPER_WEIGHTS["r_slip"]) * 0.01)
+    K = _dlqr(model.slip.A, model.slip.B, np.diag(PAPER_WEIGHTS["q_slip"]) * 0.01,
+              np.diag(PAPER_WEIGHTS["r_slip"]) * 0.01)
     # the T_e_hat row, which closes the slip, is the slip LQR one to a few per cent
     np.testing.assert_allclose(solution.slip_gain[1, :4], K[1], rtol=0.05, atol=0.01)
     cost, lock = design_cost(PLANT, params, solution.slip_gain, solution.stick_gain)
@@ -151,16 +271,31 @@ def test_command_writes_a_file_with_provenance(tmp_path: Path, capsys: pytest.Ca
     assert document["provenance"]["driveline"] == PLANT.to_dict()
     assert document["synthesis"]["solver"] == "CLARABEL" and document["synthesis"]["solver_version"]
     assert document["synthesis"]["status"] in ("optimal", "optimal_inaccurate")
-    assert document["dt"] == 0.01 and document["weights"]["q_slip"] == list(PwlqSynthesisParams.from_yaml(CONFIG).q_slip)
+    assert document["dt"] == 0.01
+    assert document["weights"]["q_slip"] == list(PwlqSynthesisParams.from_yaml(CONFIG).q_slip)
     for key in ("code_version", "date", "git_commit", "command"):
         assert key in document["provenance"]
-    # the packaged file is the output of this command on this configuration
+    # the packaged file is the output of this command on this configuration, to what another CPU's solver meets
+    synthesis = document["synthesis"]
     packaged = json.loads(DEFAULT_GAINS_FILE.read_text())
-    for cell in ("slip", "stick"):
-        np.testing.assert_allclose(document["gains"][cell], packaged["gains"][cell], rtol=1e-4, atol=1e-6)
-    np.testing.assert_allclose(document["gains"]["integral"]["slip"], packaged["gains"]["integral"]["slip"],
-                               rtol=1e-4, atol=1e-6)
-    assert packaged["synthesis"]["certified_lower_bound"] == pytest.approx(document["synthesis"]["certified_lower_bound"], rel=1e-4)
+    assert synthesis["max_lmi_violation_scaled"] < TOLERANCE
+    assert synthesis["certified_lower_bound"] <= synthesis["design_model_closed_loop_cost"] * (1 + 1e-6)
+    for key in ("certified_lower_bound", "design_model_closed_loop_cost"):
+        assert synthesis[key] == pytest.approx(packaged["synthesis"][key], rel=0.02), key
+    selection = document["provenance"]["scaling_selection"]
+    assert selection["kept"] == synthesis["scaling"]
+    assert [t["name"] for t in selection["tried"]] == ["capped", "typical", "bryson"]
+    measured = [t["max_violation"] for t in selection["tried"] if t["max_violation"] is not None]
+    assert synthesis["max_lmi_violation_scaled"] == min(measured)
+    assert selection["tried"] == synthesis["scalings_tried"]
+    # the integral gains are the augmented model's DARE law, in the fresh and in the packaged file
+    params = PwlqSynthesisParams.from_yaml(CONFIG)
+    A, B = integral_model(PLANT, params)
+    q = tuple(params.q_slip) + (params.q_clutch,) + tuple(params.q_integral)
+    K = _dlqr(A, B, np.diag(q) * params.sample_time, np.diag(params.r_slip) * params.sample_time)
+    for gains in (document["gains"], packaged["gains"]):
+        integral = np.asarray(gains["integral"]["slip"])
+        np.testing.assert_allclose(integral[:, :-1], K, rtol=2e-3, atol=1e-5 * np.abs(K).max())
 
 
 def test_command_reports_a_bad_configuration(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -75,10 +75,12 @@ with the S-procedure on the cell, and :math:`L_i = -R_i^{-1} B_i^T \\bar P_i[{:}
 States and inputs are scaled before solving: in raw units the weights span
 eight decades and Clarabel stops at ``optimal_inaccurate`` or fails. The
 discrete LMIs use typical magnitudes (``state_scale``, ``input_scale``), the
-single-cell and continuous ones Bryson scaling (unit scaled weights). For the
-discrete joint problem several scalings are tried in turn (typical magnitudes
-capped by Bryson's, each alone) and the first that Clarabel solves to
-``optimal`` is kept; the gains file names it. The trace terms of the
+single-cell and continuous ones Bryson scaling (unit scaled weights). The
+discrete joint problem is solved in several scalings (typical magnitudes
+capped by Bryson's, each alone) and the solution whose numbers violate the
+LMIs least is kept (ties by the larger bound): the optimum is not unique, and
+which scaling Clarabel solves accurately differs between CPUs. The gains file
+names the kept scaling and lists every one tried. The trace terms of the
 objective are taken in the scaled coordinates.
 
 Clutch actuator state (``actuator_model``, on by default). The plant's clutch
@@ -96,8 +98,8 @@ continuous-time synthesis keep the four-state model.
 
 Integral action (:func:`synthesize_integral`) augments the slip model with
 :math:`z_1 = \\int x_1 dt` and :math:`z_2 = \\int (T_s - r) dt`,
-:math:`z^+ = z + dt\\,[x_1; \\tilde x_3]` (after the actuator state when there is one), and solves the same discrete Bellman
-LMI for that one cell; the integrators act only while slipping (in the stick
+:math:`z^+ = z + dt\\,[x_1; \\tilde x_3]` (after the actuator state when there is one), and solves the same
+discrete Bellman LMI for that one cell; the integrators act only while slipping (in the stick
 cell the controller uses the stick gains of the plain design and drops the
 integrator state). For one cell the LMI's maximum is the DARE solution, which
 the tests check.
@@ -124,7 +126,7 @@ from clutch_ros.core.provenance import git_revision
 from clutch_ros.plant.pwa import LinearMode, PwaModel, pwlq_model
 
 __all__ = [
-    "PAPER_WEIGHTS", "PAPER_GAINS", "PwlqSynthesisParams", "PwqSolution", "IntegralSolution",
+    "PAPER_WEIGHTS", "PAPER_GAINS", "PwlqSynthesisParams", "PwqSolution", "IntegralSolution", "ScalingTrial",
     "SynthesisError", "design_model", "synthesize_discrete", "synthesize_continuous", "synthesize_integral",
     "design_cost", "compare_to_paper", "gains_document", "main",
 ]
@@ -165,13 +167,17 @@ class PwlqSynthesisParams(ParamsBase):
     r_stick: tuple[float, ...] = spec(PAPER_WEIGHTS["r_stick"], "diagonal of R_2 (stick)", lo=1e-12)
     actuator_model: bool = spec(True, "carry the transmitted clutch torque (actuator lag) as a fifth design state")
     q_clutch: float = spec(0.0, "weight on the clutch torque state x5 while slipping", unit="1/Nm^2", lo=0.0)
-    q_integral: tuple[float, ...] = spec((0.0, 0.0), "weights on the integrals of the slip speed and of T_s - r", lo=0.0)
+    q_integral: tuple[float, ...] = spec((0.0, 0.0), "weights on the integrals of the slip speed and of T_s - r",
+                                         lo=0.0)
     sample_time: float = spec(0.01, "controller sample time of the discrete design", unit="s", lo=1e-4, hi=0.1)
     lock_band: float = spec(0.5, "stick band eta on the slip speed", unit="rad/s", lo=1e-3, hi=50.0)
-    state_scale: tuple[float, ...] = spec((100.0, 1.0, 100.0, 10.0, 10.0),
-                                          "typical magnitudes of x1..x5 for the discrete LMIs (rad/s, rad/s, Nm, Nm, Nm)", lo=1e-6)
-    input_scale: tuple[float, ...] = spec((10.0, 10.0), "typical magnitudes of T_c and T_e_hat for the discrete LMIs", unit="Nm", lo=1e-6)
-    launch_slip_speed: float = spec(2000 * RPM, "slip speed of the launch state at which the bound is certified", unit="rad/s", lo=1.0, hi=800.0)
+    state_scale: tuple[float, ...] = spec(
+        (100.0, 1.0, 100.0, 10.0, 10.0),
+        "typical magnitudes of x1..x5 for the discrete LMIs (rad/s, rad/s, Nm, Nm, Nm)", lo=1e-6)
+    input_scale: tuple[float, ...] = spec((10.0, 10.0), "typical magnitudes of T_c and T_e_hat for the discrete LMIs",
+                                          unit="Nm", lo=1e-6)
+    launch_slip_speed: float = spec(2000 * RPM, "slip speed of the launch state at which the bound is certified",
+                                    unit="rad/s", lo=1.0, hi=800.0)
     retune_reason: str = spec("", "why the weights differ from the paper's; empty when they are the paper's")
 
     def check(self) -> None:
@@ -180,7 +186,8 @@ class PwlqSynthesisParams(ParamsBase):
             if len(getattr(self, name)) != size:
                 raise ParameterError(name, f"needs {size} entries, got {len(getattr(self, name))}")
         if min(self.q_slip) <= 0.0:
-            raise ParameterError("q_slip", f"every slip weight must be positive (they set the scaling), got {self.q_slip!r}")
+            raise ParameterError("q_slip",
+                                 f"every slip weight must be positive (they set the scaling), got {self.q_slip!r}")
         if not self.is_paper() and not self.retune_reason.strip():
             raise ParameterError("retune_reason", "the weights differ from the paper's: give the reason")
 
@@ -200,6 +207,20 @@ class PwlqSynthesisParams(ParamsBase):
 
 
 @dataclasses.dataclass(frozen=True)
+class ScalingTrial:
+    """One scaling tried by :func:`synthesize_discrete`: its name, Clarabel's status, the measured
+    LMI violation (scaled units) and the certified bound; the last two are None when the solve failed."""
+
+    name: str
+    status: str
+    max_violation: float | None
+    bound: float | None
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclasses.dataclass(frozen=True)
 class PwqSolution:
     """Result of one piecewise quadratic synthesis, in raw units.
 
@@ -208,7 +229,8 @@ class PwqSolution:
     (the joint, continuous one); ``bound`` is V_slip at the launch state (cost
     units: the integral, or the sum times dt, of the weighted squares);
     ``max_violation`` the largest violation of any LMI or multiplier sign by
-    the returned numbers, in scaled units.
+    the returned numbers, in scaled units; ``scalings_tried`` every scaling
+    the discrete synthesis solved in (empty for the other syntheses).
     """
 
     slip_gain: NDArray[np.float64]
@@ -224,6 +246,7 @@ class PwqSolution:
     solve_time_s: float
     max_violation: float
     scaling: str = "bryson"
+    scalings_tried: tuple[ScalingTrial, ...] = ()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -264,7 +287,8 @@ def design_model(plant: DrivelineParams, dt: float | None = None, *, actuator: b
     return model if dt is None else model.discretize(dt)
 
 
-def _scaling(q: Sequence[float], r: Sequence[float], dt: float | None) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def _scaling(q: Sequence[float], r: Sequence[float],
+             dt: float | None) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Bryson scaling: raw x = Sx xs, u = Su us, with unit scaled weights.
 
     A state without weight takes the scale of the first input (the clutch torque).
@@ -374,24 +398,35 @@ def _scalings(params: PwlqSynthesisParams) -> list[tuple[str, NDArray[np.float64
 def synthesize_discrete(plant: DrivelineParams, params: PwlqSynthesisParams) -> PwqSolution:
     """Discrete-time PWQ synthesis for the sampled-data loop (module docstring).
 
-    The LMIs are solved in the first scaling of :func:`_scalings` for which
-    Clarabel reports ``optimal``; failing that, the first ``optimal_inaccurate``
-    one. :attr:`PwqSolution.scaling` names it.
+    The LMIs are solved in every scaling of :func:`_scalings`; the solution
+    kept is the one whose numbers violate the LMIs least (measured, in scaled
+    units, whatever status Clarabel reports), ties going to the larger
+    certified bound. The LMI optimum is not unique, and which scaling Clarabel
+    solves most accurately differs between CPUs, so the status alone does not
+    choose. :attr:`PwqSolution.scaling` names the kept scaling and
+    :attr:`PwqSolution.scalings_tried` lists every attempt.
     """
-    inaccurate: PwqSolution | None = None
-    errors = []
+    solutions: list[PwqSolution] = []
+    tried: list[ScalingTrial] = []
     for name, Sx, Su in _scalings(params):
         try:
             solution = _synthesize_discrete_scaled(plant, params, Sx, Su, name)
         except SynthesisError as exc:
-            errors.append(f"{name}: {exc}")
+            tried.append(ScalingTrial(name=name, status=f"failed: {exc}", max_violation=None, bound=None))
             continue
-        if solution.status == "optimal":
-            return solution
-        inaccurate = inaccurate or solution
-    if inaccurate is not None:
-        return inaccurate
-    raise SynthesisError("no scaling gave a solution (" + "; ".join(errors) + ")")
+        solutions.append(solution)
+        tried.append(ScalingTrial(name=name, status=solution.status, max_violation=solution.max_violation,
+                                  bound=solution.bound))
+    if not solutions:
+        raise SynthesisError("no scaling gave a solution ("
+                             + "; ".join(f"{t.name}: {t.status}" for t in tried) + ")")
+    kept = min(solutions, key=lambda s: (_finite_or_inf(s.max_violation), _finite_or_inf(-s.bound)))
+    return dataclasses.replace(kept, scalings_tried=tuple(tried))
+
+
+def _finite_or_inf(value: float) -> float:
+    """``value``, or +inf when it is not a finite number (a NaN must not rank first)."""
+    return float(value) if np.isfinite(value) else float("inf")
 
 
 def _synthesize_discrete_scaled(plant: DrivelineParams, params: PwlqSynthesisParams, Sx: NDArray[np.float64],
@@ -455,9 +490,10 @@ def _synthesize_discrete_scaled(plant: DrivelineParams, params: PwlqSynthesisPar
     status, elapsed = _solve(cp.Problem(cp.Maximize(objective), constraints))
 
     Ps_slip, Ps_stick = np.asarray(P_slip.value), np.asarray(P_stick.value)
-    violation = max(0.0, -_min_eig(np.asarray(Mk.value)))
+    measured = [-_min_eig(np.asarray(Mk.value))]
     for M, W in checks:
-        violation = max(violation, -_min_eig(np.asarray(M.value)), -float(np.min(W.value)))
+        measured += [-_min_eig(np.asarray(M.value)), -float(np.min(W.value))]
+    violation = max([0.0, *measured]) if np.all(np.isfinite(measured)) else float("inf")
     L1 = Su @ _discrete_gain(Ps_slip, A1, B1, R1) @ _extend(Sx)
     L2, _, own_status, own_time, own_violation = _stick_own_value(A2r, B2r, q_stick, params.r_stick, dt, Sx, Su)
     if own_status != "optimal":
@@ -540,7 +576,8 @@ def synthesize_continuous(plant: DrivelineParams, params: PwlqSynthesisParams) -
     )
 
 
-def integral_model(plant: DrivelineParams, params: PwlqSynthesisParams) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def integral_model(plant: DrivelineParams,
+                   params: PwlqSynthesisParams) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """ZOH slip model augmented with ``z1 = int x1 dt`` and ``z2 = int x3 dt`` (Euler, as the controller)."""
     dt = params.sample_time
     slip = design_model(plant, dt, actuator=params.actuator_model).slip
@@ -627,6 +664,7 @@ def _solution_summary(solution: PwqSolution) -> dict[str, Any]:
         "launch_state": solution.launch_state.tolist(),
         "max_lmi_violation_scaled": solution.max_violation,
         "scaling": solution.scaling,
+        "scalings_tried": [trial.to_dict() for trial in solution.scalings_tried],
         "solve_time_s": solution.solve_time_s,
     }
 
@@ -705,6 +743,11 @@ def gains_document(plant: DrivelineParams, params: PwlqSynthesisParams, *, comma
             "git_commit": git_revision() or None,
             "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
             "command": command,
+            "scaling_selection": {
+                "rule": "every scaling is solved; kept: the smallest measured LMI violation, ties by the larger bound",
+                "kept": discrete.scaling,
+                "tried": [trial.to_dict() for trial in discrete.scalings_tried],
+            },
         },
     }
     if not params.is_paper():
