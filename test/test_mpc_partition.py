@@ -48,7 +48,7 @@ def test_round_trip_and_counts(small: tuple[Path, EmpcConfig]) -> None:
     # Every region's law reproduces the online optimum at its Chebyshev-like interior points.
     locator, solver = ValueLocator(p), OnlineSolver(problem)
     for th in np.random.default_rng(1).uniform(-1, 1, (300, 7)):
-        u, loc = locator.first_move(problem.denormalize(th))
+        u, _ = locator.first_move(problem.denormalize(th))
         assert u is not None
         np.testing.assert_allclose(u, solver.solve_normalised(th).u, atol=1e-6 * 195.0)
 
@@ -138,6 +138,22 @@ def test_packaged_partition_covers_the_box() -> None:
     points = np.random.default_rng(99).uniform(cfg.parameter_min, cfg.parameter_max, (10000, 7))
     gaps = sum(ctrl.locator.first_move(theta)[0] is None for theta in points)
     assert gaps <= 3         # at most 0.03 % of the box volume (none measured with this seed)
+
+
+def test_packaged_partition_law_is_the_online_optimum() -> None:
+    """The packaged N = 2 partition's first move is the online MPC's (DAQP on the same regularised program) at
+    random points of the box, to what the last digits of another CPU's model and solver leave."""
+    p = load_partition(packaged_partition_path())
+    problem = MpcProblem(DrivelineParams(), design_config(horizon=2))
+    locator, solver = ValueLocator(p, warm_start=False), OnlineSolver(problem)
+    found = 0
+    for th in np.random.default_rng(5).uniform(-1.0, 1.0, (300, 7)):
+        u, _ = locator.first_move(problem.denormalize(th))
+        if u is None:
+            continue
+        found += 1
+        np.testing.assert_allclose(u, solver.solve_normalised(th).u, atol=1e-6 * 195.0)
+    assert found >= 299
 
 
 def test_compiled_tree_lookup_agrees_with_the_full_value_search() -> None:

@@ -97,3 +97,34 @@ def test_quadratic_cost_online_is_feasible_and_bounded() -> None:
         assert sol.feasible and np.isfinite(sol.cost)
     with pytest.raises(ValueError, match="LP"):
         OnlineSolver(p, backend="highs")
+
+
+def test_the_model_digest_follows_exactly_the_inputs_of_the_design_model() -> None:
+    """The digest is taken over the model's inputs, not over the ZOH matrices (whose last digits differ between
+    CPUs): perturbing any driveline parameter changes the digest if and only if it changes the model."""
+    import dataclasses
+
+    from clutch_ros.mpc.problem import MODEL_PARAMETERS, model_digest, model_inputs
+    from clutch_ros.plant.pwa import mpc_model
+
+    base = DrivelineParams()
+    digest = model_digest(base, 0.01)
+    assert digest == MpcProblem(base, EmpcConfig()).model_digest()
+    assert model_digest(base, 0.02) != digest
+    assert set(model_inputs(base, 0.01)["driveline"]) == set(MODEL_PARAMETERS)  # type: ignore[arg-type]
+    reference = mpc_model(base)
+    changed_model = 0
+    for field in dataclasses.fields(base):
+        value = getattr(base, field.name)
+        if not isinstance(value, float) or value == 0.0:
+            continue
+        try:
+            plant = base.replace(**{field.name: value * 1.01})
+        except ParameterError:
+            plant = base.replace(**{field.name: value * 0.99})
+        model = mpc_model(plant)
+        differs = any(not np.array_equal(a.A, b.A) or not np.array_equal(a.B, b.B)
+                      for a, b in zip(model.modes, reference.modes))
+        assert (model_digest(plant, 0.01) != digest) == differs, field.name
+        changed_model += differs
+    assert changed_model >= 7  # inertias, wheel radius, vehicle mass, shaft stiffness and damping, gear ratio

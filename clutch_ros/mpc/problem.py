@@ -65,12 +65,20 @@ from numpy.typing import NDArray
 from clutch_ros.core.params import RPM, DrivelineParams, ParameterError, ParamsBase, spec
 from clutch_ros.plant.pwa import SLIP, STICK, mpc_model
 
-__all__ = ["EmpcConfig", "MpcProblem", "SequenceProgram", "PARAMETER_NAMES", "parameter_vector"]
+__all__ = ["EmpcConfig", "MpcProblem", "SequenceProgram", "PARAMETER_NAMES", "MODEL_PARAMETERS", "MODEL_FORMAT_VERSION",
+           "parameter_vector", "model_inputs", "model_digest"]
 
 PARAMETER_NAMES = ("w_e", "slip_speed", "shaft_twist_rate", "T_s", "T_c_prev", "T_e_prev", "r")
 """Entries of the parameter vector theta (rad/s, rad/s, rad/s, Nm, Nm, Nm, Nm)."""
 
 NX, NU, NTHETA = 4, 2, 7
+
+MODEL_PARAMETERS = ("engine_inertia", "driveline_inertia", "vehicle_inertia", "locked_inertia", "shaft_stiffness",
+                    "shaft_damping", "gear_ratio")
+"""The driveline values the design model (:func:`clutch_ros.plant.pwa.mpc_model`) is built from."""
+
+MODEL_FORMAT_VERSION = 1
+"""Version of the design model's construction from :data:`MODEL_PARAMETERS`; part of the model digest."""
 _U_PREV = slice(4, 6)
 _R = 6
 
@@ -82,20 +90,25 @@ class EmpcConfig(ParamsBase):
     node_name: ClassVar[str] = "empc_build"
 
     horizon: int = spec(2, "prediction horizon N", unit="samples", lo=1, hi=8)
-    cost: str = spec("inf", "stage cost: infinity norm (LP, paper) or squared 2-norm (QP)", choices=("inf", "quadratic"))
+    cost: str = spec("inf", "stage cost: infinity norm (LP, paper) or squared 2-norm (QP)",
+                     choices=("inf", "quadratic"))
     state_weight: tuple[float, ...] = spec((0.0, 1.0, 300.0, 0.1), "diagonal of Q", lo=0.0)
     terminal_weight: tuple[float, ...] = spec((0.0, 1.0, 300.0, 0.1), "diagonal of the terminal weight P_N", lo=0.0)
     input_rate_weight: tuple[float, ...] = spec((0.0, 0.0), "diagonal of R on the input moves", lo=0.0)
     slack_weight: float = spec(1.0e4, "weight rho of the state-constraint slack", lo=1.0, hi=1e9)
     regularization: float = spec(1.0e-3, "exact-regularisation weight on the scaled input moves", lo=1e-12, hi=1e-1)
     stick_band: float = spec(0.5, "stick band eta of the mode switch (eq 19)", unit="rad/s", lo=0.0, hi=20.0)
-    engine_speed_min: float = spec(1100 * RPM, "minimum engine speed w_e,min the launch must respect", unit="rad/s", lo=0.0, hi=800.0)
+    engine_speed_min: float = spec(1100 * RPM, "minimum engine speed w_e,min the launch must respect", unit="rad/s",
+                                   lo=0.0, hi=800.0)
     engine_speed_margin: float = spec(30 * RPM, "back-off added to w_e,min in the soft state constraint, for the "
-                                      "engine lag and actuator dynamics the design model omits", unit="rad/s", lo=0.0, hi=200.0)
+                                      "engine lag and actuator dynamics the design model omits", unit="rad/s",
+                                      lo=0.0, hi=200.0)
     input_min: tuple[float, ...] = spec((0.0, 0.0), "u_min = [T_c, T_e]", unit="Nm", lo=-1000.0, hi=5000.0)
     input_max: tuple[float, ...] = spec((195.0, 120.0), "u_max = [T_c, T_e]", unit="Nm", lo=-1000.0, hi=5000.0)
-    input_rate_min: tuple[float, ...] = spec((-780.0, -1000.0), "lower rate limit of [T_c, T_e]", unit="Nm/s", lo=-1e6, hi=0.0)
-    input_rate_max: tuple[float, ...] = spec((780.0, 1000.0), "upper rate limit of [T_c, T_e]", unit="Nm/s", lo=0.0, hi=1e6)
+    input_rate_min: tuple[float, ...] = spec((-780.0, -1000.0), "lower rate limit of [T_c, T_e]", unit="Nm/s",
+                                             lo=-1e6, hi=0.0)
+    input_rate_max: tuple[float, ...] = spec((780.0, 1000.0), "upper rate limit of [T_c, T_e]", unit="Nm/s",
+                                             lo=0.0, hi=1e6)
     sample_time: float = spec(0.01, "sample time t_s of the design model", unit="s", lo=1e-4, hi=0.1)
     parameter_min: tuple[float, ...] = spec(
         (60.0, -20.0, -8.0, -1000.0, 0.0, 0.0, 0.0),
@@ -119,7 +132,8 @@ class EmpcConfig(ParamsBase):
         for k, name in ((4, "T_c_prev"), (5, "T_e_prev")):
             lo, hi = self.input_min[k - 4], self.input_max[k - 4]
             if self.parameter_min[k] < lo or self.parameter_max[k] > hi:
-                raise ParameterError("parameter_min", f"the {name} range must lie inside [input_min, input_max] = [{lo}, {hi}]")
+                raise ParameterError("parameter_min",
+                                     f"the {name} range must lie inside [input_min, input_max] = [{lo}, {hi}]")
 
     @property
     def step_min(self) -> NDArray[np.float64]:
@@ -373,7 +387,8 @@ class MpcProblem:
         E[nz:, nz:] = D
         offset = np.concatenate([np.zeros(nz), self.center])
 
-        def to_normalised(Mq: NDArray[np.float64], ml: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        def to_normalised(Mq: NDArray[np.float64],
+                          ml: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
             # v = offset + E v_hat; 1/2 v'Mv + m'v = 1/2 v_hat' E'ME v_hat + (E'M offset + E'm)' v_hat + const
             return E.T @ Mq @ E, E.T @ (Mq @ offset + ml)
 
@@ -411,12 +426,8 @@ class MpcProblem:
 
     # -- identity ------------------------------------------------------------------------------
     def model_digest(self) -> str:
-        """SHA-256 of the discrete design-model matrices (rounded to 12 digits)."""
-        h = hashlib.sha256()
-        for mode in self.model.modes:
-            h.update(np.ascontiguousarray(np.round(mode.A, 12)).tobytes())
-            h.update(np.ascontiguousarray(np.round(mode.B, 12)).tobytes())
-        return h.hexdigest()
+        """SHA-256 of the design model's inputs (:func:`model_inputs`), the same on every CPU."""
+        return model_digest(self.plant, self.config.sample_time)
 
     def identity(self, solver_version: str) -> dict[str, object]:
         """Fields that identify an explicit solution of this problem, and their joint ``digest``."""
@@ -427,6 +438,28 @@ class MpcProblem:
         }
         fields["digest"] = hashlib.sha256(json.dumps(fields, sort_keys=True).encode()).hexdigest()
         return fields
+
+
+def model_inputs(plant: DrivelineParams, sample_time: float) -> dict[str, object]:
+    """What the discrete design model is computed from: the driveline values that
+    :func:`clutch_ros.plant.pwa.mpc_model` reads, the sample time and :data:`MODEL_FORMAT_VERSION`.
+
+    The digest of a partition is taken over these rather than over the matrices:
+    the ZOH matrices come from a matrix exponential whose last digits differ
+    between CPUs (and LAPACK builds), and a hash of them, even rounded, can
+    change with those digits. The inputs are exact numbers.
+    """
+    return {
+        "model": "clutch_ros.plant.pwa.mpc_model",
+        "model_format_version": MODEL_FORMAT_VERSION,
+        "sample_time": float(sample_time),
+        "driveline": {name: float(getattr(plant, name)) for name in MODEL_PARAMETERS},
+    }
+
+
+def model_digest(plant: DrivelineParams, sample_time: float) -> str:
+    """SHA-256 of :func:`model_inputs` (JSON with sorted keys; floats by their shortest exact repr)."""
+    return hashlib.sha256(json.dumps(model_inputs(plant, sample_time), sort_keys=True).encode()).hexdigest()
 
 
 def load_config(path: str | Path) -> EmpcConfig:
