@@ -5,6 +5,9 @@ each topic has a subscriber, then publishes sample k (k = 0, 1, ...) on every
 topic, with k encoded in the message (stamp k * 10 ms; first joint velocity,
 effort or field value k), and appends one line ``k wall_time_ns`` to LOG after
 sample k went out on all topics. ``--count 0`` publishes until SIGINT.
+The rate starts once every subscriber has acknowledged sample 0 (it has
+matched the publisher as well), and the publisher ends once every subscriber
+has acknowledged the last sample.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import rclpy
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import AccelStamped, TwistStamped
+from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -75,6 +79,17 @@ def spin_until(node: object, deadline: float) -> None:
         rclpy.spin_once(node, timeout_sec=remaining)
 
 
+def wait_acked(node: object, publishers: dict[str, object], timeout: float) -> bool:
+    """Spin (answering parameter services) until every subscriber has acknowledged every sample, or ``timeout``."""
+    deadline = time.monotonic() + timeout
+    pending = list(publishers.values())
+    while True:
+        pending = [p for p in pending if not p.wait_for_all_acked(Duration(nanoseconds=0))]  # type: ignore[attr-defined]
+        if not pending or time.monotonic() >= deadline:
+            return not pending
+        rclpy.spin_once(node, timeout_sec=0.01)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser()
     parser.add_argument("log")
@@ -97,7 +112,6 @@ def main() -> int:
     try:
         while not all(p.get_subscription_count() >= args.subscribers for p in publishers.values()):
             rclpy.spin_once(node, timeout_sec=0.05)
-        time.sleep(0.5)  # let the matched subscriptions settle
         period = 1.0 / args.rate
         start = time.monotonic()
         k = 0
@@ -106,12 +120,20 @@ def main() -> int:
                 for name, msg in messages(k).items():
                     if name in publishers:
                         publishers[name].publish(msg)
+                if k == 0:
+                    if not wait_acked(node, publishers, timeout=60.0):
+                        print("bag_publisher: sample 0 was not acknowledged by every subscriber in 60 s",
+                              file=sys.stderr)
+                        return 1
+                    start = time.monotonic()
                 log.write(f"{k} {time.time_ns()}\n")
                 if k == args.switch_at:
                     node.set_parameters([Parameter("strategy", value="second")])
                 k += 1
                 spin_until(node, start + k * period)  # answers parameter service requests meanwhile
-        spin_until(node, time.monotonic() + 0.5)  # keep the writers alive while the last samples are acknowledged
+        if not wait_acked(node, publishers, timeout=30.0):
+            print("bag_publisher: the last samples were not acknowledged by every subscriber in 30 s", file=sys.stderr)
+            return 1
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

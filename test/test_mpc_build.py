@@ -26,12 +26,13 @@ def test_quadratic_cost_partition_matches_online() -> None:
     locator = PointLocator(partition)
     online = OnlineSolver(MpcProblem(DrivelineParams(), config))
     for th in np.random.default_rng(8).uniform(-1, 1, (400, 7)):
-        u, loc = locator.first_move(th)
+        u, _ = locator.first_move(th)
         assert u is not None
         np.testing.assert_allclose(u, online.solve_normalised(th).u, atol=1e-6 * 195.0)
 
 
-def test_build_command_writes_a_partition_the_controller_accepts(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_build_command_writes_a_partition_the_controller_accepts(tmp_path: Path,
+                                                                  capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "n1.npz"
     assert main(["--horizon", "1", "--out", str(out), "--samples", "500", "--quiet", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
@@ -83,30 +84,58 @@ def test_outside_the_box_the_fallback_acts_and_is_counted() -> None:
 def test_ctrl_c_stops_the_build_and_its_workers(tmp_path: Path) -> None:
     """SIGINT mid-build ends the command and every worker process it started, and writes nothing."""
     import os
+    import re
     import signal
     import subprocess
     import sys
     import time
 
-    out = tmp_path / "n3.npz"
-    proc = subprocess.Popen([sys.executable, "-m", "clutch_ros", "build-empc", "--horizon", "3", "--jobs", "2",
-                             "--out", str(out), "--quiet"], stderr=subprocess.PIPE, text=True,
-                            start_new_session=True)
+    from conftest import wait_until
+
+    def children() -> list[int]:
+        try:
+            return [int(p) for p in Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()]
+        except OSError:
+            return []
+
+    def workers() -> list[int]:
+        """The pool's processes (spawned), not multiprocessing's resource tracker."""
+        out = []
+        for pid in children():
+            try:
+                if b"spawn_main" in Path(f"/proc/{pid}/cmdline").read_bytes():
+                    out.append(pid)
+            except OSError:
+                continue
+        return out
+
+    def regions_found() -> int:
+        """The region bar's last count on stderr: workers add to it only while they explore."""
+        counts = re.findall(r"critical regions: *(\d+)", log.read_text(errors="replace"))
+        return int(counts[-1]) if counts else 0
+
+    out, log = tmp_path / "n3.npz", tmp_path / "build.log"
+    with open(log, "w") as stderr:
+        proc = subprocess.Popen([sys.executable, "-m", "clutch_ros", "build-empc", "--horizon", "3", "--jobs", "2",
+                                 "--out", str(out)], stdout=subprocess.DEVNULL, stderr=stderr, text=True,
+                                start_new_session=True)
     try:
-        time.sleep(6.0)                                  # the workers are exploring by now
-        children = [int(p) for p in Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()]
-        assert len(children) >= 2
+        exploring = wait_until(lambda: proc.poll() is None and len(workers()) >= 2 and regions_found() > 0,
+                               timeout=120.0)
+        assert exploring, (proc.poll(), workers(), log.read_text()[-2000:])
+        started = children()
         proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=30)
+        proc.wait(timeout=30)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+    err = log.read_text()
     assert proc.returncode == 130 and "interrupted" in err and not out.exists()
     deadline = time.monotonic() + 10.0
-    while any(Path(f"/proc/{pid}").exists() for pid in children) and time.monotonic() < deadline:
+    while any(Path(f"/proc/{pid}").exists() for pid in started) and time.monotonic() < deadline:
         time.sleep(0.1)
-    for pid in children:
+    for pid in started:
         if Path(f"/proc/{pid}").exists():
             os.kill(pid, signal.SIGKILL)
             raise AssertionError(f"worker {pid} outlived the build")

@@ -13,7 +13,7 @@ import pytest
 from rosbags.rosbag2 import Reader as RosbagsReader
 from rosbags.typesys import Stores, get_typestore
 
-from clutch_ros.bag import BagReader, recover_bag
+from clutch_ros.bag import BagError, BagReader, recover_bag
 from clutch_ros.bag.metadata import CONFIG_RECORD, RUN_RECORD, parse_record
 from clutch_ros.core.topics import TOPICS
 
@@ -132,7 +132,15 @@ def test_sigkill_leaves_every_complete_chunk_readable(tmp_path: Path) -> None:
                       tmp_path / "publisher.log")
     try:
         assert publisher.wait(timeout=60) == 0, (tmp_path / "publisher.log").read_text()
-        time.sleep(1.0)  # several chunk intervals after the last message
+
+        def all_in_complete_chunks() -> bool:
+            """Every message sent is in a chunk the recorder has finished writing (read while it writes)."""
+            try:
+                return all(len(v) >= 150 for v in recorded_indices(bag).values())
+            except BagError:  # no .mcap yet, or no complete chunk yet
+                return False
+
+        assert wait_until(all_in_complete_chunks, timeout=60), (tmp_path / "recorder.log").read_text()
         os.kill(recorder.pid, signal.SIGKILL)
         recorder.wait(timeout=10)
     finally:
