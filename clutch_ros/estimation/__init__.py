@@ -1,0 +1,21 @@
+"""State and parameter estimation from production measurements.
+
+* :mod:`.kalman`: the linear Kalman predict and update steps (NaN rows skipped, Joseph form);
+* :mod:`.hybrid`: :class:`~clutch_ros.estimation.hybrid.DrivelineEstimator`, a mode-switching
+  (slip/stick) Kalman filter of the reduced driveline that estimates the speeds, the shaft and
+  engine torques and the clutch friction coefficient, with its health and sensor-fault
+  detection (docs/estimation.md).
+
+May import: clutch_ros.core and clutch_ros.plant.
+"""
+
+from clutch_ros.estimation.hybrid import (
+    DrivelineEstimator,
+    Estimate,
+    EstimatorHealth,
+    EstimatorParams,
+)
+from clutch_ros.estimation.kalman import KalmanError, predict, update
+
+__all__ = ["DrivelineEstimator", "Estimate", "EstimatorHealth", "EstimatorParams", "KalmanError", "predict",
+           "update"]
