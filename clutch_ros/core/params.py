@@ -146,10 +146,6 @@ class ParamsBase:
     def replace(self: P, **changes: Any) -> P:
         return dataclasses.replace(self, **changes)
 
-    @classmethod
-    def field_specs(cls) -> list[dataclasses.Field[Any]]:
-        return list(dataclasses.fields(cls))
-
 
 def load_ros_params_file(path: str | Path, node_name: str = "") -> dict[str, Any]:
     """Read the parameters of one node from a ROS 2 parameter YAML file.
@@ -206,7 +202,6 @@ class DrivelineParams(ParamsBase):
     # Clutch and actuator.
     clutch_mu_nominal: float = spec(0.2, "friction coefficient the actuator assumes to map torque to normal force", unit="", lo=0.01, hi=2.0)
     static_friction_ratio: float = spec(1.2, "static over dynamic friction mu_0 / mu", unit="", lo=1.0, hi=3.0)
-    clutch_radius: float = spec(0.1, "effective friction radius R_a", unit="m", lo=0.01, hi=0.5)
     clutch_torque_max: float = spec(195.0, "maximum clutch torque capacity at nominal mu", unit="Nm", lo=1.0, hi=5000.0)
     clutch_rate_max: float = spec(780.0, "clutch torque-capacity rate limit", unit="Nm/s", lo=1.0, hi=1e5)
     clutch_actuator_tau: float = spec(0.02, "time constant of the clutch actuator", unit="s", lo=1e-4, hi=1.0)
