@@ -10,27 +10,21 @@ import pytest
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException, ParameterException
 from rclpy.parameter import Parameter
 
-from clutch_ros.control.pi import PiParams
-from clutch_ros.control.reference import ReferenceParams
-from clutch_ros.control.supervisor import ControllerParams
-from clutch_ros.core.params import DrivelineParams, ParameterError, PlantNodeParams
+from clutch_ros.analysis.configuration import NODE_PARAMETERS
+from clutch_ros.bag.recording import LIST_PARAMETERS
+from clutch_ros.core.params import ParameterError
 from clutch_ros.ros.runner import StartupError
 
 pytestmark = pytest.mark.ros
 
 
-def _node_classes() -> dict[str, tuple[type, list[type]]]:
+def _node_classes() -> dict[str, type]:
     from clutch_ros.ros.controller import ControllerNode
     from clutch_ros.ros.plant import PlantNode
-    from clutch_ros.ros.recorder import RecorderNode, RecorderParams
+    from clutch_ros.ros.recorder import RecorderNode
     from clutch_ros.ros.reference import ReferenceNode
 
-    return {
-        "plant": (PlantNode, [DrivelineParams, PlantNodeParams]),
-        "controller": (ControllerNode, [DrivelineParams, ControllerParams, PiParams]),
-        "reference": (ReferenceNode, [DrivelineParams, ReferenceParams]),
-        "recorder": (RecorderNode, [RecorderParams]),
-    }
+    return {"plant": PlantNode, "controller": ControllerNode, "reference": ReferenceNode, "recorder": RecorderNode}
 
 
 def _default(field: dataclasses.Field[Any]) -> Any:
@@ -64,9 +58,9 @@ def bad_values(field: dataclasses.Field[Any]) -> list[tuple[str, Any]]:
 
 def cases() -> list[tuple[str, str, str, Any]]:
     found = []
-    for node_name, (_, classes) in _node_classes().items():
-        for cls in classes:
-            for field in dataclasses.fields(cls):
+    for node_name, groups in NODE_PARAMETERS.items():
+        for group in groups:
+            for field in group.declared():
                 for kind, value in bad_values(field):
                     found.append((node_name, field.name, kind, value))
     return found
@@ -78,7 +72,7 @@ REFUSED_AT_STARTUP = (ParameterError, StartupError, InvalidParameterValueExcepti
 
 
 def _build(node_name: str, ros_peer, tmp_path, overrides: list[Parameter]):  # type: ignore[no-untyped-def]
-    node_class, _ = _node_classes()[node_name]
+    node_class = _node_classes()[node_name]
     base = [Parameter("strategy", value="pi")] if node_name == "controller" else []
     if node_name == "recorder":
         base = [Parameter("bag", value=str(tmp_path / "bag")), Parameter("query_parameters", value=False)]
@@ -87,9 +81,18 @@ def _build(node_name: str, ros_peer, tmp_path, overrides: list[Parameter]):  # t
                       parameter_overrides=[p for p in base if p.name not in names] + overrides)
 
 
-def test_every_declared_parameter_is_covered():
-    assert len(ALL_CASES) > 150
-    assert {c[0] for c in ALL_CASES} == {"plant", "controller", "reference", "recorder"}
+@pytest.mark.parametrize("node_name", ["plant", "controller", "reference", "recorder"])
+def test_every_declared_parameter_is_covered(node_name, ros_peer, tmp_path):
+    """The cases reach every parameter the node declares (rclpy's own and the recorder's topic lists aside)."""
+    node = _build(node_name, ros_peer, tmp_path, [])
+    try:
+        declared = set(node._parameters) - {"use_sim_time", "start_type_description_service"}
+    finally:
+        node.destroy_node()
+    covered = {param for name, param, _, _ in ALL_CASES if name == node_name}
+    if node_name == "recorder":
+        declared -= set(LIST_PARAMETERS)
+    assert covered == declared
 
 
 @pytest.mark.parametrize("node_name", ["plant", "controller", "reference", "recorder"])

@@ -167,3 +167,63 @@ def test_pi_tuning_parameters_reach_the_controller_and_retune_it_live(ros_peer):
         assert node.switches == 1
     finally:
         node.destroy_node()
+
+
+def _set_through_the_service(peer, name: str, value: float):  # type: ignore[no-untyped-def]
+    """What ``ros2 param set /controller <name> <value>`` gets back: one SetParameters call from another node."""
+    client = peer.node.create_client(SetParameters, "/controller/set_parameters")
+    try:
+        assert peer.spin_until(client.service_is_ready, timeout=30.0)
+        request = SetParameters.Request(parameters=[Parameter(name, Parameter.Type.DOUBLE, value).to_parameter_msg()])
+        future = client.call_async(request)
+        assert peer.spin_until(future.done, timeout=10.0)
+        return future.result().results[0]
+    finally:
+        peer.node.destroy_client(client)
+
+
+def test_design_model_physics_are_refused_at_run_time_with_a_reason(ros_peer):
+    """The controller's nominal model is read-only, and a plant-only parameter is not one of its parameters."""
+    from clutch_ros.analysis.configuration import DESIGN_MODEL_FIELDS
+    from clutch_ros.ros.controller import ControllerNode
+
+    node = ControllerNode(context=ros_peer.context, parameter_overrides=[Parameter("strategy", value="pi")])
+    ros_peer.executor.add_node(node)
+    try:
+        declared = {name for name in node._parameters if name in DESIGN_MODEL_FIELDS}
+        assert declared == set(DESIGN_MODEL_FIELDS)
+        assert not node.has_parameter("clutch_mu_nominal") and not node.has_parameter("tyre_b")
+        law = node.supervisor.controller
+
+        result = _set_through_the_service(ros_peer, "clutch_mu_nominal", 0.3)
+        assert not result.successful
+        assert "clutch_mu_nominal" in result.reason and "controller" in result.reason and "plant" in result.reason
+        assert not node.has_parameter("clutch_mu_nominal")
+
+        result = _set_through_the_service(ros_peer, "engine_inertia", 0.3)
+        assert not result.successful and "read-only" in result.reason and "engine_inertia" in result.reason
+        assert node.get_parameter("engine_inertia").value == pytest.approx(0.184)
+        assert node.physics.values.engine_inertia == pytest.approx(0.184)
+
+        result = _set_through_the_service(ros_peer, "clutch_mux", 0.3)
+        assert not result.successful and "did you mean 'clutch_mu'" in result.reason
+        assert node.supervisor.controller is law and node.switches == 0
+        assert node.set_parameters([Parameter("lock_band", value=0.4)])[0].successful  # live ones still are
+    finally:
+        ros_peer.executor.remove_node(node)
+        node.destroy_node()
+
+
+def test_a_misspelt_override_is_warned_of_at_start_up_naming_the_nearest_parameter(nodes, tmp_path):
+    from conftest import wait_until
+
+    params = tmp_path / "controller.yaml"
+    params.write_text("controller:\n  ros__parameters:\n    strategy: pi\n    lock_bandd: 0.4\n"
+                      "/**:\n  ros__parameters:\n    vehicle_mass: 1300.0\n    tyre_b: 9.0\n")
+    proc = nodes.start("controller", "--ros-args", "--params-file", str(params), name="controller-misspelt")
+    assert wait_until(lambda: "strategy 'pi'" in proc.output() or not proc.alive(), timeout=30.0), proc.output()
+    out = proc.output()
+    assert proc.alive(), out
+    warnings = [line for line in out.splitlines() if "WARN" in line]
+    assert len(warnings) == 1, out  # /** keys other nodes read are not warned of
+    assert "'lock_bandd'" in warnings[0] and "'controller'" in warnings[0] and "did you mean 'lock_band'" in warnings[0]

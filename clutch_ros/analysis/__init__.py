@@ -1,5 +1,6 @@
 """Closed-loop runs without ROS, and what is measured on them.
 
+* :mod:`.configuration`: what each node reads, and checks of parameter files against it;
 * :mod:`.sim`: one headless launch on the same core objects the nodes use (``clutch_ros sim``);
 * :mod:`.continuous`: the closed loop with the law acting continuously (the paper's gains);
 * :mod:`.sweep`: parameter studies over :func:`~clutch_ros.analysis.sim.simulate` (``clutch_ros sweep``);

@@ -11,6 +11,7 @@ from typing import Any
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
+from clutch_ros.analysis.configuration import NODE_PARAMETERS
 from clutch_ros.control.base import Controller, UnknownStrategyError, make_controller
 from clutch_ros.control.failsafe import StampFilter
 from clutch_ros.control.pi import PiParams
@@ -18,7 +19,7 @@ from clutch_ros.control.supervisor import ControllerParams, Supervisor, controll
 from clutch_ros.core.params import DrivelineParams, ParameterError
 from clutch_ros.core.signals import Measurement, ReferenceSample
 from clutch_ros.ros import messages
-from clutch_ros.ros.ros_params import ParameterSet
+from clutch_ros.ros.ros_params import ParameterSet, check_parameter_names
 from clutch_ros.ros.runner import StartupError, released_on_failure, run_node
 
 MAX_PENDING = 200
@@ -29,10 +30,13 @@ class ControllerNode(Node):
 
     @released_on_failure
     def __init__(self, **node_options: Any) -> None:
-        super().__init__("controller", **node_options)
-        self.physics = ParameterSet(self, DrivelineParams)
-        self.settings = ParameterSet(self, ControllerParams, check=self._check, on_change=self._changed)
-        self.pi_params = ParameterSet(self, PiParams, on_change=self._pi_changed)
+        super().__init__("controller", allow_undeclared_parameters=True, **node_options)
+        physics, settings, pi = NODE_PARAMETERS["controller"]
+        self.physics = ParameterSet(self, DrivelineParams, group=physics)
+        self.settings = ParameterSet(self, ControllerParams, group=settings, check=self._check,
+                                     on_change=self._changed)
+        self.pi_params = ParameterSet(self, PiParams, group=pi, on_change=self._pi_changed)
+        check_parameter_names(self)
         self._candidate: Controller | None = None
         try:
             controller = self._build(self.settings.values)
@@ -80,7 +84,8 @@ class ControllerNode(Node):
             except UnknownStrategyError:
                 raise
             except (OSError, ValueError, ImportError) as exc:
-                raise ValueError(f"strategy {values.strategy!r} cannot start, keeping {self.strategy!r}: {exc}") from exc
+                raise ValueError(f"strategy {values.strategy!r} cannot start, keeping {self.strategy!r}: "
+                                 f"{exc}") from exc
 
     def _changed(self, values: ControllerParams, changed: set[str]) -> None:
         self.supervisor.params = values
@@ -148,7 +153,8 @@ class ControllerNode(Node):
         self.pub_status.publish(messages.status_msg(y.stamp_ns, "controller", {
             "strategy": self.strategy, "mode": out.mode, "region": out.region, "compute_time_us": compute_us,
             "infeasible": out.infeasible, "fallback": out.fallback, "locked": self.supervisor.locked,
-            "blending": self.supervisor.blending, "stall_guard": self.supervisor.guarding, "switches": self.switches, "rejected_inputs": self.rejected,
+            "blending": self.supervisor.blending, "stall_guard": self.supervisor.guarding, "switches": self.switches,
+            "rejected_inputs": self.rejected,
         }, level=1 if out.infeasible or out.fallback else 0))
 
 

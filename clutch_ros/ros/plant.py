@@ -14,12 +14,13 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
+from clutch_ros.analysis.configuration import NODE_PARAMETERS
 from clutch_ros.analysis.sim import StepDisturbance
 from clutch_ros.control.failsafe import CommandGuard
 from clutch_ros.core.params import DrivelineParams, PlantNodeParams
 from clutch_ros.plant.driveline import Driveline, open_loop_profile
 from clutch_ros.ros import messages
-from clutch_ros.ros.ros_params import ParameterSet
+from clutch_ros.ros.ros_params import ParameterSet, check_parameter_names
 from clutch_ros.ros.runner import lower_priority, raise_priority, released_on_failure, run_node
 from clutch_ros.ros.spinner import Spinner
 
@@ -41,9 +42,11 @@ class PlantNode(Node):
 
     @released_on_failure
     def __init__(self, **node_options: Any) -> None:
-        super().__init__("plant", **node_options)
-        self.physics = ParameterSet(self, DrivelineParams, on_change=self._physics_changed)
-        self.settings = ParameterSet(self, PlantNodeParams, on_change=self._settings_changed)
+        super().__init__("plant", allow_undeclared_parameters=True, **node_options)
+        physics, settings = NODE_PARAMETERS["plant"]
+        self.physics = ParameterSet(self, DrivelineParams, group=physics, on_change=self._physics_changed)
+        self.settings = ParameterSet(self, PlantNodeParams, group=settings, on_change=self._settings_changed)
+        check_parameter_names(self)
         self.dt_ns = round(self.physics.values.sample_time * 1e9)
         self.guard = CommandGuard(round(self.settings.values.command_timeout * 1e9))
         qos = messages.LOCKSTEP_QOS if self.settings.values.mode == "lockstep" else messages.DATA_QOS

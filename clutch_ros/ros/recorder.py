@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import datetime as dt
 import importlib
 import json
@@ -10,7 +9,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
@@ -18,37 +17,20 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from clutch_ros.analysis.configuration import NODE_PARAMETERS
 from clutch_ros.bag.layout import INFINITE_DURATION, default_qos_profile
 from clutch_ros.bag.metadata import CONFIG_RECORD, RUN_RECORD, provenance
+from clutch_ros.bag.recording import LIST_PARAMETERS, RecorderParams
 from clutch_ros.bag.writer import BagWriteError, BagWriter
-from clutch_ros.core.params import ParameterError, ParamsBase, spec
+from clutch_ros.core.params import ParameterError
 from clutch_ros.core.topics import TOPICS
 from clutch_ros.ros.parameter_watch import ParameterWatch
-from clutch_ros.ros.ros_params import ParameterSet
+from clutch_ros.ros.ros_params import ParameterSet, check_parameter_names
 from clutch_ros.ros.runner import released_on_failure, run_node
 from clutch_ros.ros.spinner import Spinner
 
 RECEIVE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
-
-
-@dataclasses.dataclass(frozen=True)
-class RecorderParams(ParamsBase):
-    """Parameters of the recorder node (read at start)."""
-
-    node_name: ClassVar[str] = "recorder"
-
-    bag: str = spec("", "bag directory to create; empty for bags/<date>_<time>", read_only=True)
-    compression: str = spec("zstd", "chunk compression", choices=("zstd", "lz4", "none"), read_only=True)
-    chunk_interval: float = spec(0.5, "longest time a message waits before its chunk is written", unit="s",
-                                 lo=0.0, hi=60.0, read_only=True)
-    chunk_size: int = spec(1 << 20, "uncompressed chunk size limit", unit="bytes", lo=1024, hi=1 << 30,
-                           read_only=True)
-    run_config: str = spec("", "run configuration (JSON) from the launcher, stored in the bag", read_only=True)
-    query_parameters: bool = spec(True, "read every node's parameters through its parameter services",
-                                  read_only=True)
-    drain_time: float = spec(0.3, "after SIGINT or SIGTERM, keep receiving this long before closing", unit="s",
-                             lo=0.0, hi=10.0, read_only=True)
 
 
 def get_message(type_name: str) -> type:
@@ -78,15 +60,11 @@ class RecorderNode(Node):
 
     @released_on_failure
     def __init__(self, **node_options: Any) -> None:
-        super().__init__("recorder", **node_options)
-        self.settings = ParameterSet(self, RecorderParams).values
-        self.declare_parameter("topics", Parameter.Type.STRING_ARRAY, ParameterDescriptor(
-            type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True,
-            description="topics to add ('/name' or '/name:pkg/msg/Type') or to leave out ('-/name')"))
-        self.declare_parameter("ready_topics", Parameter.Type.STRING_ARRAY, ParameterDescriptor(
-            type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True,
-            description="topics whose publishers the recorder must see before it logs 'ready' "
-                        "(the launcher starts the plant only then)"))
+        super().__init__("recorder", allow_undeclared_parameters=True, **node_options)
+        self.settings = ParameterSet(self, RecorderParams, group=NODE_PARAMETERS["recorder"][0]).values
+        for name, description in LIST_PARAMETERS.items():
+            self.declare_parameter(name, Parameter.Type.STRING_ARRAY, ParameterDescriptor(
+                type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True, description=description))
         try:
             extra = list(self.get_parameter("topics").value or [])
         except rclpy.exceptions.ParameterUninitializedException:
@@ -95,6 +73,7 @@ class RecorderNode(Node):
             self.ready_topics = list(self.get_parameter("ready_topics").value or [])
         except rclpy.exceptions.ParameterUninitializedException:
             self.ready_topics = []
+        check_parameter_names(self)
         self.ready = False
         self.wanted: dict[str, str] = {t.name: t.type for t in TOPICS}
         for entry in extra:

@@ -14,12 +14,13 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
+from clutch_ros.analysis.configuration import NODE_PARAMETERS
 from clutch_ros.control.failsafe import StampFilter
 from clutch_ros.control.reference import ReferenceGenerator, ReferenceParams
 from clutch_ros.core.params import DrivelineParams
 from clutch_ros.core.signals import ReferenceSample
 from clutch_ros.ros import messages
-from clutch_ros.ros.ros_params import ParameterSet
+from clutch_ros.ros.ros_params import ParameterSet, check_parameter_names
 from clutch_ros.ros.runner import released_on_failure, run_node
 
 
@@ -28,9 +29,11 @@ class ReferenceNode(Node):
 
     @released_on_failure
     def __init__(self, **node_options: Any) -> None:
-        super().__init__("reference", **node_options)
-        self.physics = ParameterSet(self, DrivelineParams, on_change=lambda *_: self._rebuild())
-        self.settings = ParameterSet(self, ReferenceParams, on_change=lambda *_: self._rebuild())
+        super().__init__("reference", allow_undeclared_parameters=True, **node_options)
+        physics, settings = NODE_PARAMETERS["reference"]
+        self.physics = ParameterSet(self, DrivelineParams, group=physics, on_change=lambda *_: self._rebuild())
+        self.settings = ParameterSet(self, ReferenceParams, group=settings, on_change=lambda *_: self._rebuild())
+        check_parameter_names(self)
         self.dt_ns = round(self.physics.values.sample_time * 1e9)
         self.pedal: float | None = None
         self.rejected = 0

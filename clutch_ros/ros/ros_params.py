@@ -12,25 +12,34 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from typing import Any, TypeVar
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
+from clutch_ros.analysis.configuration import (
+    NODE_PARAMETERS,
+    ParameterGroup,
+    all_parameter_names,
+    nearest_name,
+    node_parameter_names,
+)
 from clutch_ros.core.params import ParameterError, ParamsBase
 
-__all__ = ["ParameterSet", "descriptor_for"]
+__all__ = ["ParameterSet", "check_parameter_names", "descriptor_for"]
 
 P = TypeVar("P", bound=ParamsBase)
 
 
-def descriptor_for(field: dataclasses.Field[Any]) -> ParameterDescriptor:
+def descriptor_for(field: dataclasses.Field[Any], *, read_only: bool | None = None) -> ParameterDescriptor:
+    """The descriptor of ``field``; ``read_only`` overrides the field's own flag."""
     meta = field.metadata
     unit = f" [{meta['unit']}]" if meta.get("unit") else ""
-    descriptor = ParameterDescriptor(description=f"{meta.get('description', '')}{unit}",
-                                     read_only=bool(meta.get("read_only", False)))
+    if read_only is None:
+        read_only = bool(meta.get("read_only", False))
+    descriptor = ParameterDescriptor(description=f"{meta.get('description', '')}{unit}", read_only=read_only)
     default = field.default if field.default is not dataclasses.MISSING else None
     lo, hi = meta.get("lo"), meta.get("hi")
     if isinstance(default, float) and lo is not None and hi is not None:
@@ -54,20 +63,28 @@ def _default(field: dataclasses.Field[Any]) -> Any:
 class ParameterSet:
     """The parameters of one dataclass type, declared on ``node`` and kept valid.
 
-    ``values`` is always a valid instance. ``on_change`` is called with the new
-    instance and the names that changed, after a change has been accepted.
+    ``group`` (a :class:`~clutch_ros.analysis.configuration.ParameterGroup` of
+    ``cls``) chooses the fields to declare and which of them are read-only;
+    without it every field is declared as its spec says. Fields not declared
+    keep their defaults in ``values``. ``values`` is always a valid instance.
+    ``on_change`` is called with the new instance and the names that changed,
+    after a change has been accepted.
     """
 
-    def __init__(self, node: Node, cls: type[P], *,
+    def __init__(self, node: Node, cls: type[P], *, group: ParameterGroup | None = None,
                  on_change: Callable[[Any, set[str]], None] | None = None,
                  check: Callable[[Any, set[str]], None] | None = None) -> None:
+        if group is not None and group.cls is not cls:
+            raise TypeError(f"group {group.title!r} holds {group.cls.__name__}, not {cls.__name__}")
         self.node = node
         self.cls = cls
-        self.names = {f.name for f in dataclasses.fields(cls)}
+        self.group = group or ParameterGroup(cls.__name__, cls)
+        declared = self.group.declared()
+        self.names: Collection[str] = frozenset(f.name for f in declared)
         self.on_change = on_change
         self.check = check
-        for f in dataclasses.fields(cls):
-            node.declare_parameter(f.name, _default(f), descriptor_for(f))
+        for f in declared:
+            node.declare_parameter(f.name, _default(f), descriptor_for(f, read_only=self.group.is_read_only(f)))
         values = {name: node.get_parameter(name).value for name in self.names}
         self.values = cls.from_mapping(values)
         self._pending: Any = None
@@ -80,7 +97,8 @@ class ParameterSet:
             return SetParametersResult(successful=True)
         for name, value in changes.items():
             if isinstance(value, float) and not math.isfinite(value):
-                return SetParametersResult(successful=False, reason=f"parameter '{name}': must be finite, got {value!r}")
+                return SetParametersResult(successful=False,
+                                           reason=f"parameter '{name}': must be finite, got {value!r}")
         try:
             candidate = self.values.replace(**changes)
             if self.check is not None:
@@ -99,3 +117,43 @@ class ParameterSet:
         self.values = candidate
         if self.on_change is not None:
             self.on_change(candidate, changed)
+
+
+def _not_declared(node: Node, name: str) -> str:
+    """Why ``name`` is not a parameter of ``node``: the nodes that declare it, or the nearest known name."""
+    owners = [other for other in NODE_PARAMETERS if name in node_parameter_names(other)]
+    if owners:
+        return f"parameter '{name}': node '{node.get_name()}' does not read it (declared by {', '.join(owners)})"
+    nearest = nearest_name(name, all_parameter_names())
+    hint = f" (did you mean '{nearest}'?)" if nearest else ""
+    return f"parameter '{name}' given to node '{node.get_name()}' is not a parameter of any clutch_ros node{hint}"
+
+
+def check_parameter_names(node: Node) -> list[str]:
+    """Warn of misspelt overrides now and refuse undeclared names later, each with a reason naming it.
+
+    Call once the node has declared its parameters. rclpy hands a node the
+    overrides of its own section and of ``/**`` from every ``--params-file``
+    and ``-p`` (``Node._parameter_overrides``) and ignores those never
+    declared. An override another node declares is taken as meant for that
+    node (a ``/**`` section configures them all); any other is warned of,
+    with the nearest known name. A node built with
+    ``allow_undeclared_parameters=True`` hands a run-time change of an
+    undeclared name to the callback added here, which refuses it with the
+    reason above (rclpy's own refusal does not name the parameter). Returns
+    the names warned of.
+    """
+    known = all_parameter_names()
+    unknown = sorted(name for name in getattr(node, "_parameter_overrides", {})
+                     if not node.has_parameter(name) and name not in known and not name.startswith("qos_overrides."))
+    for name in unknown:
+        node.get_logger().warning(f"{_not_declared(node, name)}; ignored")
+
+    def refuse_undeclared(parameters: list[Parameter]) -> SetParametersResult:
+        for parameter in parameters:
+            if not node.has_parameter(parameter.name):
+                return SetParametersResult(successful=False, reason=_not_declared(node, parameter.name))
+        return SetParametersResult(successful=True)
+
+    node.add_on_set_parameters_callback(refuse_undeclared)
+    return unknown
