@@ -155,6 +155,36 @@ def test_command_line_rejects_an_out_of_range_value(capsys: pytest.CaptureFixtur
     assert "clutch_mu" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("duration", ["1e9", "86401"])
+def test_command_line_refuses_a_duration_beyond_the_plants_range(duration: str,
+                                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["--controller", "pi", "--duration", duration]) == 2
+    err = capsys.readouterr().err
+    assert "parameter 'duration'" in err and "86400" in err
+    with pytest.raises(ValueError, match="duration"):
+        simulate(controller="pi", plant=PLANT, duration=float(duration))
+
+
+def test_a_misspelt_parameter_is_warned_of_and_with_strict_refused(tmp_path: Path,
+                                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    params = tmp_path / "params.yaml"
+    params.write_text("plant:\n  ros__parameters:\n    clutch_mux: 0.3\n")
+    assert main(["--controller", "pi", "--duration", "0.5", "--params-file", str(params), "--json"]) == 0
+    captured = capsys.readouterr()
+    assert "warning" in captured.err and "'clutch_mux'" in captured.err and "'plant'" in captured.err
+    assert "did you mean 'clutch_mu'" in captured.err
+    ignored = json.loads(captured.out)
+    assert main(["--controller", "pi", "--duration", "0.5", "--json"]) == 0
+    default = json.loads(capsys.readouterr().out)
+    for key in METRIC_KEYS:
+        if not key.startswith("compute_time"):
+            assert ignored[key] == default[key], key
+    assert main(["--controller", "pi", "--duration", "0.5", "--params-file", str(params), "--strict"]) == 2
+    captured = capsys.readouterr()
+    assert not captured.out
+    assert "'clutch_mux'" in captured.err and "did you mean 'clutch_mu'" in captured.err
+
+
 def test_parameter_files_reach_plant_design_reference_and_the_pi_tuning(tmp_path: Path) -> None:
     from clutch_ros.analysis.sim import _parser, build_inputs
 

@@ -197,3 +197,38 @@ def test_pedal_axis_sets_the_launch_speed_the_pi_locks_at(pedal: float) -> None:
     row = run_launch({"pedal": pedal, "engine_rpm": 1500.0 + 500.0 * pedal, "controller": "pi"}, 3.0)
     assert row["error"] == ""
     np.testing.assert_allclose(row["lockup_engine_rpm"], 1500.0 + 500.0 * pedal, atol=10.0)
+
+
+@pytest.mark.parametrize("argv", [["--duration", "1e9"], ["--duration", "0"]])
+def test_command_line_refuses_a_duration_outside_the_plants_range(argv: list[str], tmp_path: Path,
+                                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "r.csv"
+    assert main(["--out", str(out), "--set", "mu=0.2", "--controllers", "pi", "--quiet", *argv]) == 2
+    assert "parameter 'duration'" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_a_study_file_duration_beyond_the_plants_range_is_refused(tmp_path: Path) -> None:
+    spec = tmp_path / "s.yaml"
+    spec.write_text("duration: 1.0e+9\ngrid:\n  mu: [0.2]\n")
+    with pytest.raises(SweepError, match=r"duration.*86400"):
+        load_study(spec)
+
+
+def test_a_misspelt_field_is_refused_with_the_nearest_name() -> None:
+    with pytest.raises(SweepError, match=r"did you mean 'plant\.clutch_mu'"):
+        load_study(overrides=["plant.clutch_mux=0.3"])
+
+
+def test_a_design_axis_the_controller_does_not_read_is_warned_of_or_with_strict_refused(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "r.csv"
+    argv = ["--out", str(out), "--set", "design.clutch_mu_nominal=0.3", "--controllers", "pi", "--duration", "0.2",
+            "--jobs", "1", "--quiet", "--no-plots"]
+    assert main([*argv, "--strict"]) == 2
+    err = capsys.readouterr().err
+    assert "design.clutch_mu_nominal" in err and "--strict" in err
+    assert not out.exists()
+    assert main(argv) == 0
+    assert "warning: design.clutch_mu_nominal" in capsys.readouterr().err
+    assert out.exists()

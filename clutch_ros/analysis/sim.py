@@ -19,8 +19,10 @@ duration is reached, and the controller answers it, so a launch of duration
 
 Which parameters the controller sees. The launcher gives the true friction
 coefficient, the plant model and the initial conditions to the plant node
-alone; the controller and reference nodes see every other driveline
-parameter. :func:`simulate` does the same unless ``design`` says otherwise
+alone; the controller and reference nodes read the other driveline
+parameters of their nominal model
+(:data:`~clutch_ros.analysis.configuration.DESIGN_MODEL_FIELDS`).
+:func:`simulate` does the same unless ``design`` says otherwise
 (:func:`design_parameters`).
 """
 
@@ -39,10 +41,11 @@ from typing import Any
 import numpy as np
 
 from clutch_ros import __version__
+from clutch_ros.analysis.configuration import check_duration, check_params_files
 from clutch_ros.control.base import Controller, make_controller, strategy_names
 from clutch_ros.control.reference import ReferenceGenerator, ReferenceParams
 from clutch_ros.control.supervisor import ControllerParams, Supervisor, controller_options
-from clutch_ros.core.params import RPM, DrivelineParams, ParameterError, load_ros_params_file
+from clutch_ros.core.params import RPM, DrivelineParams, load_ros_params_file
 from clutch_ros.core.signals import Command
 from clutch_ros.core.trace import RunTrace
 from clutch_ros.plant.driveline import Driveline
@@ -140,8 +143,7 @@ def simulate(*, controller: str, plant: DrivelineParams, reference: ReferencePar
         sample and the controller's compute time (``time.perf_counter_ns``
         around the supervisor step, in us).
     """
-    if not duration > 0.0:
-        raise ParameterError("duration", f"must be positive, got {duration!r}")
+    check_duration(duration)
     reference = reference or ReferenceParams()
     controller_params = controller_params or ControllerParams()
     design = design or design_parameters(plant)
@@ -243,6 +245,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--pedal", type=float, help="accelerator pedal held during the launch, 0..1")
     parser.add_argument("--params-file", type=Path, action="append", default=[],
                         help="ROS parameter file (repeatable; later files win), as passed to the nodes")
+    parser.add_argument("--strict", action="store_true",
+                        help="refuse a params-file key no node reads (default: warn and ignore it)")
     parser.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
     parser.add_argument("--plot", type=Path, help="write a figure of the launch to this PNG")
     parser.add_argument("--csv", type=Path, help="write the trace to this CSV")
@@ -305,6 +309,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     args = _parser().parse_args(argv)
     try:
+        check_duration(args.duration)
+        check_params_files(args.params_file, strict=args.strict,
+                           warn=lambda text: print(f"clutch_ros sim: {text}", file=sys.stderr))
         inputs = build_inputs(args)
         started = _time.perf_counter()
         trace = simulate(**inputs)

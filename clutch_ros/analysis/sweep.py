@@ -58,14 +58,15 @@ from typing import Any
 import numpy as np
 import yaml
 
+from clutch_ros.analysis.configuration import DESIGN_MODEL_FIELDS, check_duration, nearest_name
 from clutch_ros.analysis.metrics import METRIC_KEYS, launch_metrics
 from clutch_ros.control.base import strategy_names
 from clutch_ros.control.reference import ReferenceParams
 from clutch_ros.control.supervisor import ControllerParams
-from clutch_ros.core.params import RPM, DrivelineParams
+from clutch_ros.core.params import RPM, DrivelineParams, ParameterError
 
-__all__ = ["SweepError", "Study", "parse_values", "load_study", "launch_points", "run_launch", "run_study",
-           "write_table", "summary_plots", "main"]
+__all__ = ["SweepError", "Study", "parse_values", "load_study", "unread_axes", "launch_points", "run_launch",
+           "run_study", "write_table", "summary_plots", "main"]
 
 SHORT_AXES = {
     "mu": ("plant", "clutch_mu"),
@@ -122,7 +123,27 @@ def _check_axis(name: str) -> None:
                          f"plant.<field>, design.<field>, reference.<field>, controller.<field>")
     names = {f.name for f in dataclasses.fields(_TARGETS[target])}
     if field not in names:
-        raise SweepError(f"unknown parameter {name!r}: {_TARGETS[target].__name__} has no field {field!r}")
+        nearest = nearest_name(field, names)
+        hint = f"; did you mean '{target}.{nearest}'?" if nearest else ""
+        raise SweepError(f"unknown parameter {name!r}: {_TARGETS[target].__name__} has no field {field!r}{hint}")
+
+
+def unread_axes(study: Study) -> list[str]:
+    """Why each ``design.<field>`` axis of ``study`` changes nothing: the controller does not read that field.
+
+    The controller, its supervisor and the reference read only
+    :data:`~clutch_ros.analysis.configuration.DESIGN_MODEL_FIELDS` of the design model.
+    """
+    return [f"{name}: the controller does not read {name.partition('.')[2]!r} of its design model"
+            for name in [*study.grid, *study.random, *study.fixed]
+            if name.startswith("design.") and name.partition(".")[2] not in DESIGN_MODEL_FIELDS]
+
+
+def _check_study_duration(duration: float) -> float:
+    try:
+        return check_duration(duration)
+    except ParameterError as exc:
+        raise SweepError(str(exc)) from None
 
 
 def parse_values(name: str, value: Any) -> tuple[Any, ...]:
@@ -222,9 +243,7 @@ def load_study(path: Path | None = None, *, overrides: Sequence[str] = (), rando
             raise SweepError("list controllers under 'controllers', not as an axis")
         _check_axis(axis)
     metrics = tuple(document.get("metrics") or DEFAULT_PLOT_METRICS)
-    duration = float(document.get("duration", 3.0))
-    if not duration > 0:
-        raise SweepError(f"duration must be positive, got {duration!r}")
+    duration = _check_study_duration(float(document.get("duration", 3.0)))
     name = str(document.get("name") or (Path(path).stem if path else "sweep"))
     return Study(name=name, duration=duration, controllers=tuple(names), grid=grid, random=ranges, draws=draws,
                  seed=seed, fixed=fixed, metrics=metrics)
@@ -449,6 +468,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, help="seed of the random draws")
     parser.add_argument("--controllers", help="comma-separated strategies, replacing the file's list")
     parser.add_argument("--duration", type=float, help="simulated time per launch in s")
+    parser.add_argument("--strict", action="store_true",
+                        help="refuse a design.<field> axis the controller does not read (default: warn)")
     parser.add_argument("--no-plots", action="store_true", help="skip the summary figures")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     return parser
@@ -462,7 +483,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         study = load_study(args.spec, overrides=args.overrides, random_overrides=args.random_overrides,
                            draws=args.draws, seed=args.seed, controllers=controllers)
         if args.duration is not None:
-            study = dataclasses.replace(study, duration=args.duration)
+            study = dataclasses.replace(study, duration=_check_study_duration(args.duration))
+        for problem in unread_axes(study):
+            if args.strict:
+                raise SweepError(f"{problem} (--strict)")
+            print(f"clutch_ros sweep: warning: {problem}; ignored", file=sys.stderr)
         if args.jobs < 0:
             raise SweepError(f"--jobs must be positive, got {args.jobs}")
         if args.out.suffix not in (".csv", ".parquet"):

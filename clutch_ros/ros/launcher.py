@@ -24,8 +24,9 @@ from pathlib import Path
 import yaml
 
 from clutch_ros import __version__
+from clutch_ros.analysis.configuration import check_duration, check_params_files
 from clutch_ros.control.base import strategy_names
-from clutch_ros.core.params import RPM
+from clutch_ros.core.params import RPM, ParameterError
 from clutch_ros.core.topics import TOPICS
 
 NODE_ORDER = ("recorder", "reference", "controller", "plant")
@@ -52,6 +53,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="plant clocking")
     parser.add_argument("--params-file", type=Path, action="append", default=[],
                         help="ROS parameter file passed to every node (repeatable)")
+    parser.add_argument("--strict", action="store_true",
+                        help="refuse a params-file key no node reads (default: warn and ignore it)")
     parser.add_argument("--no-plot", action="store_true", help="skip the figure")
     parser.add_argument("--json", action="store_true", help="print the metrics as JSON instead of a table")
     parser.add_argument("--timeout", type=float, default=0.0,
@@ -284,7 +287,22 @@ def report(bag: Path, args: argparse.Namespace, wall: float) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    if args.duration <= 0:
-        print("clutch_ros launch: --duration must be positive", file=sys.stderr)
+    if not check_arguments(args):
         return 2
     return run(args)
+
+
+def check_arguments(args: argparse.Namespace) -> bool:
+    """Check the duration and the parameter files before any node starts; print what is wrong.
+
+    A key of a params file that no node reads is a warning, with ``--strict`` an
+    error; a duration outside the plant's range is always an error.
+    """
+    try:
+        check_duration(args.duration)
+        check_params_files(args.params_file, strict=args.strict,
+                           warn=lambda text: print(f"clutch_ros launch: {text}", file=sys.stderr))
+    except ParameterError as exc:
+        print(f"clutch_ros launch: {exc}", file=sys.stderr)
+        return False
+    return True
