@@ -1,4 +1,4 @@
-"""The README stays true: every topic and every parameter is documented as the code declares it."""
+"""The README and docs/parameters.md stay true: every topic and parameter is documented as the code declares it."""
 
 import subprocess
 import sys
@@ -17,12 +17,29 @@ def test_every_topic_is_in_the_interface_table_with_its_type():
         assert topic.type in row, topic.name
 
 
-def test_parameter_tables_match_the_dataclasses():
-    out = subprocess.run([sys.executable, str(ROOT / "scripts" / "param_tables.py")], capture_output=True,
-                         text=True, check=True, cwd=ROOT, env={"PYTHONPATH": str(ROOT)})
-    begin, end = "<!-- parameter tables: begin -->", "<!-- parameter tables: end -->"
-    block = README.split(begin, 1)[1].split(end, 1)[0]
-    assert block.strip() == out.stdout.strip(), "run: python scripts/param_tables.py --write README.md"
+def test_parameter_tables_in_docs_match_the_dataclasses_and_are_generated_without_rclpy():
+    """docs/parameters.md is what scripts/param_tables.py writes from the dataclasses, in a process without rclpy."""
+    code = ("import runpy, sys; ns = runpy.run_path('scripts/param_tables.py'); sys.stdout.write(ns['document']()); "
+            "sys.exit(3 if any(m == 'rclpy' or m.startswith('rclpy.') for m in sys.modules) else 0)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
+                         env={"PYTHONPATH": str(ROOT)})
+    assert out.returncode == 0, out.stderr or "rclpy was imported"
+    assert (ROOT / "docs" / "parameters.md").read_text() == out.stdout, \
+        "run: python scripts/param_tables.py --write docs/parameters.md"
+    assert "(docs/parameters.md)" in README
+    assert "<!-- parameter tables: begin -->" not in README
+
+
+def test_parameter_tables_name_every_parameter_each_node_declares():
+    from clutch_ros.analysis.configuration import NODE_PARAMETERS, node_parameter_names
+
+    text = (ROOT / "docs" / "parameters.md").read_text()
+    for node in NODE_PARAMETERS:
+        section = text.split(f"\n## {node}\n", 1)[1].split("\n## ", 1)[0]
+        rows = [line.split("|")[1].strip().strip("`") for line in section.splitlines() if line.startswith("| `")]
+        assert rows == list(node_parameter_names(node)), node
+        assert all(line.rstrip().endswith(("| live |", "| read-only |")) for line in section.splitlines()
+                   if line.startswith("| `")), node
 
 
 def test_readme_gives_the_two_commands_and_ci_runs_the_test_command():
