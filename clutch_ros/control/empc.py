@@ -55,9 +55,8 @@ from numpy.typing import NDArray
 
 from clutch_ros.core.params import DrivelineParams, ParameterError
 from clutch_ros.core.signals import Command, ControlOutput, Measurement, ReferenceSample
-from clutch_ros.mpc import kernel
 from clutch_ros.mpc.kernel import TreeLocator
-from clutch_ros.mpc.locate import PointLocator, ValueLocator
+from clutch_ros.mpc.locate import PointLocator
 from clutch_ros.mpc.online import OnlineSolver
 from clutch_ros.mpc.partition import SOLVER_VERSION, Partition, load_partition
 from clutch_ros.mpc.problem import EmpcConfig, MpcProblem
@@ -209,8 +208,7 @@ class ExplicitMpcController(_LaunchMpc):
         self.partition_file = str(path)
         self._center, self._halfwidth = self.partition.center, self.partition.halfwidth
         if self.partition.cost_quadratic is None:
-            self.locator: TreeLocator | ValueLocator | PointLocator = (
-                TreeLocator(self.partition, problem=self.problem) if kernel.available() else ValueLocator(self.partition))
+            self.locator: TreeLocator | PointLocator = TreeLocator(self.partition, problem=self.problem)
             self._normalise = False
         else:
             self.locator = PointLocator(self.partition)
@@ -219,7 +217,7 @@ class ExplicitMpcController(_LaunchMpc):
     def reset(self) -> None:
         super().reset()
         locator = getattr(self, "locator", None)
-        if isinstance(locator, (TreeLocator, ValueLocator)):
+        if isinstance(locator, TreeLocator):
             locator.reset()
 
     def step(self, y: Measurement, ref: ReferenceSample) -> ControlOutput:

@@ -16,8 +16,9 @@ from pathlib import Path
 
 from clutch_ros.control.empc import design_config
 from clutch_ros.core.params import DrivelineParams, ParameterError
-from clutch_ros.mpc import kernel, region_tree
+from clutch_ros.mpc import region_tree
 from clutch_ros.mpc.build import build_partition
+from clutch_ros.mpc.kernel import TreeLocator
 from clutch_ros.mpc.partition import save_partition
 from clutch_ros.mpc.problem import MpcProblem
 
@@ -32,7 +33,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", required=True, help="partition file to write (.npz)")
     parser.add_argument("--horizon", type=int, default=None, help="override the horizon N of the config")
     parser.add_argument("--cost", choices=("inf", "quadratic"), default=None, help="override the stage cost")
-    parser.add_argument("--samples", type=int, default=20000, help="random points per completion round of each sequence")
+    parser.add_argument("--samples", type=int, default=20000,
+                        help="random points per completion round of each sequence")
     parser.add_argument("--rounds", type=int, default=40, help="at most this many completion rounds per sequence")
     parser.add_argument("--seed", type=int, default=0, help="seed of the completion sampling")
     parser.add_argument("--jobs", type=int, default=0,
@@ -63,11 +65,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     save_partition(out, partition)
     h = partition.header
     locator_seconds = None
-    if partition.cost_quadratic is None and kernel.available() and region_tree.cache_dir() is not None:
+    if partition.cost_quadratic is None and region_tree.cache_dir() is not None:
         # The controller's point-location arrays, kept in the cache directory for its first start
         # (without a cache directory they would die with this process).
         started = time.perf_counter()
-        kernel.TreeLocator(partition, problem=MpcProblem(plant, config))
+        TreeLocator(partition, problem=MpcProblem(plant, config))
         locator_seconds = round(time.perf_counter() - started, 2)
     summary = {
         "file": str(out), "bytes": out.stat().st_size, "horizon": h["horizon"], "cost": h["cost"],

@@ -18,12 +18,8 @@ and no Python between its steps.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
-
-try:
-    import numba
-except ImportError:  # pragma: no cover - numba is a pinned dependency
-    numba = None
 
 __all__ = ["active_set_rows", "no_region", "OK", "DEGENERATE", "FAILED"]
 
@@ -40,9 +36,9 @@ _TRIVIAL_SLACK = 1e-9
 
 
 def _householder(B):  # type: ignore[no-untyped-def]
-    """QR of ``B`` (n x k, k <= n) in place: ``R`` in its upper triangle; the reflectors ``I - tau v v'``; False if rank-deficient.
+    """QR of ``B`` (n x k, k <= n) in place: ``R`` in its upper triangle; the reflectors ``I - tau v v'``.
 
-    The reflectors are LAPACK's (``dlarfg``): ``v`` starts with 1 and ``tau``
+    False if ``B`` is rank-deficient. The reflectors are LAPACK's (``dlarfg``): ``v`` starts with 1 and ``tau``
     is 0 for a column already reduced, so a column that is a unit vector
     is reflected in exact arithmetic and the null space keeps exact zeros
     where the active rows have them. A slack of weight 1e4 sees any rounding there.
@@ -217,7 +213,10 @@ def active_set_rows(H, G, rhs, grad, active, fixed_A, fixed_b):  # type: ignore[
 
 
 def _append(A, b, rows, row, rhs):  # type: ignore[no-untyped-def]
-    """Put ``row th <= rhs`` at ``rows`` scaled to unit length; the new count, the same if the row is trivial, -1 if it never holds."""
+    """Put ``row th <= rhs`` at ``rows`` scaled to unit length.
+
+    Returns the new count: the same if the row is trivial, -1 if it never holds.
+    """
     norm = 0.0
     for q in range(row.shape[0]):
         norm += row[q] * row[q]
@@ -230,12 +229,11 @@ def _append(A, b, rows, row, rhs):  # type: ignore[no-untyped-def]
     return rows + 1
 
 
-if numba is not None:
-    _householder = numba.njit(cache=True)(_householder)
-    _orthogonal_factor = numba.njit(cache=True)(_orthogonal_factor)
-    _upper_solve = numba.njit(cache=True)(_upper_solve)
-    _upper_transposed_solve = numba.njit(cache=True)(_upper_transposed_solve)
-    _cholesky_solve = numba.njit(cache=True)(_cholesky_solve)
-    no_region = numba.njit(cache=True)(no_region)
-    _append = numba.njit(cache=True)(_append)
-    active_set_rows = numba.njit(cache=True)(active_set_rows)
+_householder = numba.njit(cache=True)(_householder)
+_orthogonal_factor = numba.njit(cache=True)(_orthogonal_factor)
+_upper_solve = numba.njit(cache=True)(_upper_solve)
+_upper_transposed_solve = numba.njit(cache=True)(_upper_transposed_solve)
+_cholesky_solve = numba.njit(cache=True)(_cholesky_solve)
+no_region = numba.njit(cache=True)(no_region)
+_append = numba.njit(cache=True)(_append)
+active_set_rows = numba.njit(cache=True)(active_set_rows)

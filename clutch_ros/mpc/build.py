@@ -14,9 +14,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from clutch_ros.core.params import DrivelineParams
-from clutch_ros.mpc.locate import SearchTree, build_search_tree
+from clutch_ros.mpc.locate import build_search_tree
 from clutch_ros.mpc.mpqp import CriticalRegion, explore_sequence
-from clutch_ros.mpc.partition import SOLVER_VERSION, Partition
+from clutch_ros.mpc.partition import SOLVER_VERSION, Partition, SearchTree
 from clutch_ros.mpc.problem import NTHETA, NU, PARAMETER_NAMES, EmpcConfig, MpcProblem, SequenceProgram
 
 __all__ = ["build_partition", "assemble_partition"]

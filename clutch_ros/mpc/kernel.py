@@ -36,7 +36,7 @@ the full search. The lookup is one machine-code function (numba, cached on
 disk after the first compilation) over two flat arrays, one of floats and one
 of integers, laid out for few cache misses: the tree in depth-first order (a
 left child follows its parent), and each region's bounding box, rows and
-neighbour lists in one block. Everything is in the physical parameter
+neighbour lists in one block (:mod:`~clutch_ros.mpc.layout`). Everything is in the physical parameter
 ``theta``. Building the arrays takes seconds, so they are kept per process and
 in a cache directory (:func:`~clutch_ros.mpc.region_tree.cache_dir`) under a hash of the
 partition; :mod:`~clutch_ros.mpc.region_tree` builds them.
@@ -44,48 +44,39 @@ partition; :mod:`~clutch_ros.mpc.region_tree` builds them.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from clutch_ros.mpc import layout
 from clutch_ros.mpc.locate import Location, ValueLocator
 from clutch_ros.mpc.online import TIE_TOLERANCE
 from clutch_ros.mpc.partition import Partition
 from clutch_ros.mpc.problem import MpcProblem
+from clutch_ros.mpc.region_tree import locator_arrays
 
-try:
-    import numba
-except ImportError:  # pragma: no cover - numba is a pinned dependency
-    numba = None
-
-__all__ = ["TreeLocator", "available", "INSIDE_TOL"]
+__all__ = ["TreeLocator", "INSIDE_TOL"]
 
 INSIDE_TOL = 1e-9
 """Halfspace slack under which a point counts as inside a region (as in :mod:`~clutch_ros.mpc.locate`)."""
 
-# Integer header: sizes and state, then the offsets of each part in the integer and the float arrays.
-(_N, _NU, _NSEQ, _WARM, _LAST, _I_RPIECE, _I_DOMAIN, _F_P, _F_PB, _F_LAW_K, _F_LAW_k, _F_U, _F_DOMAIN) = range(13)
-_HEADER = 13
 _WALK = 6
 """Steps of the warm start's walk from the previous region before the tree takes over."""
 
 
-def available() -> bool:
-    return numba is not None
+def _lookup(theta: NDArray[np.float64], F: NDArray[np.float64], I: NDArray[np.int64]) -> tuple[int, float]:
+    """Region (-1 if none) and cost at the physical parameter ``theta``; the first move goes to ``F[I[layout.F_U]:]``.
 
-
-def _lookup(theta: NDArray[np.float64], F: NDArray[np.float64], I: NDArray[np.int64]) -> tuple[int, float]:  # noqa: E741
-    """Region (-1 if none) and cost at the physical parameter ``theta``; the first move goes to ``F[_U:]``.
-
-    ``I[_LAST + s]`` receives the block of the region of sequence ``s`` that contains ``theta``
-    (-1 if none). With the warm start (``I[_WARM]``), the region it held from the previous call is
+    ``I[layout.LAST + s]`` receives the block of the region of sequence ``s`` that contains ``theta``
+    (-1 if none). With the warm start (``I[layout.WARM]``), the region it held from the previous call is
     tested first, and the leaf's regions of that sequence are skipped if it still contains
     ``theta`` (a sequence's regions do not overlap).
     """
-    n, nu, nseq, last = I[_N], I[_NU], I[_NSEQ], I[_LAST]
+    n, nu, nseq, last = I[layout.N], I[layout.NU], I[layout.NSEQ], I[layout.LAST]
     found = 0
     for s in range(nseq):
         block = I[last + s]
-        block = _walk(theta, F, I, block, n) if I[_WARM] and block >= 0 else -1
+        block = _walk(theta, F, I, block, n) if I[layout.WARM] and block >= 0 else -1
         I[last + s] = block
         found += block >= 0
     if found < nseq:
@@ -103,7 +94,7 @@ def _lookup(theta: NDArray[np.float64], F: NDArray[np.float64], I: NDArray[np.in
                         I[last + s] = I[t]
                         break
             q += count
-    P, Pb, rpiece = I[_F_P], I[_F_PB], I[_I_RPIECE]
+    P, Pb, rpiece = I[layout.F_P], I[layout.F_PB], I[layout.I_RPIECE]
     best_region, best_cost = -1, np.inf
     for s in range(nseq):
         block = I[last + s]
@@ -113,13 +104,13 @@ def _lookup(theta: NDArray[np.float64], F: NDArray[np.float64], I: NDArray[np.in
             if cost < best_cost - TIE_TOLERANCE * (1.0 + abs(cost)):
                 best_region, best_cost = r, cost
     if best_region >= 0:
-        oK = I[_F_LAW_K] + best_region * nu * n
-        ok = I[_F_LAW_k] + best_region * nu
+        oK = I[layout.F_LAW_GAIN] + best_region * nu * n
+        ok = I[layout.F_LAW_OFFSET] + best_region * nu
         for i in range(nu):
             acc = F[ok + i]
             for j in range(n):
                 acc += F[oK + i * n + j] * theta[j]
-            F[I[_F_U] + i] = acc
+            F[I[layout.F_U] + i] = acc
     return best_region, best_cost
 
 
@@ -156,10 +147,10 @@ def _inside(theta, F, block, n):  # type: ignore[no-untyped-def]
     return True
 
 
-def _outside_domain(theta, F, I, s, n):  # type: ignore[no-untyped-def]  # noqa: E741
+def _outside_domain(theta, F, I, s, n):  # type: ignore[no-untyped-def]
     """Whether ``theta`` violates one of the halfspaces proven to hold on the feasible set of sequence ``s``."""
-    row = I[_F_DOMAIN] + I[I[_I_DOMAIN] + s] * (n + 1)
-    for _ in range(I[I[_I_DOMAIN] + s], I[I[_I_DOMAIN] + s + 1]):
+    row = I[layout.F_DOMAIN] + I[I[layout.I_DOMAIN] + s] * (n + 1)
+    for _ in range(I[I[layout.I_DOMAIN] + s], I[I[layout.I_DOMAIN] + s + 1]):
         if _excess(theta, F, row, n) > INSIDE_TOL:
             return True
         row += n + 1
@@ -186,7 +177,7 @@ def _worst_row(theta, F, block, n):  # type: ignore[no-untyped-def]
     return worst
 
 
-def _walk(theta, F, I, block, n):  # type: ignore[no-untyped-def]  # noqa: E741
+def _walk(theta, F, I, block, n):  # type: ignore[no-untyped-def]
     """The region that contains ``theta``, found by walking from the region at ``block``; -1 if not found.
 
     From the current region, across each halfspace that ``theta`` violates, to the neighbour there
@@ -217,17 +208,14 @@ def _walk(theta, F, I, block, n):  # type: ignore[no-untyped-def]  # noqa: E741
     return -1
 
 
-if numba is not None:
-    _piece_value = numba.njit(cache=True, inline="always")(_piece_value)
-    _excess = numba.njit(cache=True, inline="always")(_excess)
-    _inside = numba.njit(cache=True)(_inside)
-    _worst_row = numba.njit(cache=True)(_worst_row)
-    _outside_domain = numba.njit(cache=True)(_outside_domain)
-    _in_bounding_box = numba.njit(cache=True, inline="always")(_in_bounding_box)
-    _walk = numba.njit(cache=True)(_walk)
-    lookup = numba.njit(cache=True)(_lookup)
-else:  # pragma: no cover
-    lookup = _lookup
+_piece_value = numba.njit(cache=True, inline="always")(_piece_value)
+_excess = numba.njit(cache=True, inline="always")(_excess)
+_inside = numba.njit(cache=True)(_inside)
+_worst_row = numba.njit(cache=True)(_worst_row)
+_outside_domain = numba.njit(cache=True)(_outside_domain)
+_in_bounding_box = numba.njit(cache=True, inline="always")(_in_bounding_box)
+_walk = numba.njit(cache=True)(_walk)
+lookup = numba.njit(cache=True)(_lookup)
 
 
 class TreeLocator:
@@ -240,35 +228,31 @@ class TreeLocator:
 
     def __init__(self, partition: Partition, *, warm_start: bool = True, problem: MpcProblem | None = None,
                  leaf_regions: int = 1, max_depth: int = 16) -> None:
-        if numba is None:  # pragma: no cover
-            raise RuntimeError("the compiled locator needs numba")
         self.partition = p = partition
         self._lo, self._hi = p.center - p.halfwidth, p.center + p.halfwidth
-        from clutch_ros.mpc.region_tree import locator_arrays
-
         floats, ints, stats = locator_arrays(p, problem, leaf_regions, max_depth)
         self._floats, self._ints = floats.copy(), ints.copy()
         self.nodes, self.leaves = int(stats["nodes"]), int(stats["leaves"])
         self.leaf_regions, self.domain_rows = stats["leaf_regions"], stats["domain_rows"]
         self.npieces = int(stats["pieces"])
-        self._u = self._floats[self._ints[_F_U]:self._ints[_F_U] + self._ints[_NU]]
-        self._ints[_WARM] = warm_start
+        self._u = self._floats[self._ints[layout.F_U]:self._ints[layout.F_U] + self._ints[layout.NU]]
+        self._ints[layout.WARM] = warm_start
         lookup(np.ascontiguousarray(p.center, dtype=np.float64), self._floats, self._ints)
         # (that first call compiled the lookup, or loaded it from numba's cache)
         self.reset()
 
     @property
     def warm_start(self) -> bool:
-        return bool(self._ints[_WARM])
+        return bool(self._ints[layout.WARM])
 
     @warm_start.setter
     def warm_start(self, on: bool) -> None:
-        self._ints[_WARM] = bool(on)
+        self._ints[layout.WARM] = bool(on)
 
     def reset(self) -> None:
         """Forget the regions of the previous call (the warm start)."""
-        last = self._ints[_LAST]
-        self._ints[last:last + self._ints[_NSEQ]] = -1
+        last = self._ints[layout.LAST]
+        self._ints[last:last + self._ints[layout.NSEQ]] = -1
 
     in_box = ValueLocator.in_box
 

@@ -27,18 +27,17 @@ ties to the lower sequence index, as in :func:`~clutch_ros.mpc.online.pick_cheap
 """
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
-from clutch_ros.mpc.mpqp import _lp
+from clutch_ros.mpc.lp import solve_lp
 from clutch_ros.mpc.online import TIE_TOLERANCE
-from clutch_ros.mpc.partition import Partition
+from clutch_ros.mpc.partition import Partition, SearchTree, box_rows
 
-__all__ = ["PointLocator", "ValueLocator", "Location", "SearchTree", "build_search_tree"]
+__all__ = ["PointLocator", "ValueLocator", "Location", "build_search_tree"]
 
 _INSIDE_TOL = 1e-9
 _VALUE_TOL = 1e-10
@@ -73,31 +72,8 @@ class Location(NamedTuple):
     cost: float
 
 
-@dataclasses.dataclass(frozen=True)
-class SearchTree:
-    """Arrays of the search tree.
-
-    Node ``n`` tests hyperplane ``plane[n]``: ``planes_A[h] th <= planes_b[h]``
-    goes to ``left[n]``, else ``right[n]``; a child ``c < 0`` is leaf ``-c - 1``,
-    whose regions are ``leaf_regions[leaf_offsets[l]:leaf_offsets[l + 1]]``.
-    """
-
-    planes_A: NDArray[np.float64]
-    planes_b: NDArray[np.float64]
-    plane: NDArray[np.int32]
-    left: NDArray[np.int32]
-    right: NDArray[np.int32]
-    leaf_offsets: NDArray[np.int64]
-    leaf_regions: NDArray[np.int32]
-
-
-def _box_rows(A: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.bool_]:
-    """Rows that are faces of the normalised box (``+/- th_j <= 1``)."""
-    big = np.abs(A) > 1e-12
-    return (big.sum(axis=1) == 1) & (np.abs(np.abs(A).max(axis=1) - 1.0) < 1e-12) & (np.abs(b - 1.0) < 1e-12)
-
-
-def _canonical(rows_A: NDArray[np.float64], rows_b: NDArray[np.float64]) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
+def _canonical(rows_A: NDArray[np.float64], rows_b: NDArray[np.float64]
+               ) -> tuple[NDArray[np.int64], NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
     """Unique hyperplanes (first nonzero coefficient positive), and for each row its plane and sign."""
     first = np.argmax(np.abs(rows_A) > 1e-12, axis=1)
     sign = np.sign(rows_A[np.arange(len(rows_A)), first])
@@ -125,7 +101,7 @@ def build_search_tree(A: NDArray[np.float64], b: NDArray[np.float64], offsets: N
     rng = np.random.default_rng(seed)
     n_regions = len(offsets) - 1
     row_region = np.repeat(np.arange(n_regions), np.diff(offsets))
-    box = _box_rows(A, b)
+    box = box_rows(A, b)
     plane_of_row, planes_A, planes_b, sign = _canonical(A[~box], b[~box])
     region_of_row = row_region[~box]
     n_facet_planes = len(planes_b)
@@ -226,11 +202,11 @@ def build_search_tree(A: NDArray[np.float64], b: NDArray[np.float64], offsets: N
             r = int(regions[j])
             Ar, br = A[offsets[r]:offsets[r + 1]], b[offsets[r]:offsets[r + 1]]
             if go_left[j] or not go_right[j]:
-                x = _lp(-a, Ar, br)           # max a th over the region
+                x = solve_lp(-a, Ar, br)           # max a th over the region
                 go_right[j] = x is None or float(a @ x - beta) > _SIDE_TOL
                 go_left[j] = True
             else:
-                x = _lp(a, Ar, br)            # min a th over the region
+                x = solve_lp(a, Ar, br)            # min a th over the region
                 go_left[j] = x is None or float(a @ x - beta) < -_SIDE_TOL
         if max(int(go_left.sum()), int(go_right.sum())) > limit:
             return leaf(regions)
@@ -281,7 +257,7 @@ class PointLocator:
             rows_A, rows_b, counts = [], [], []
             for r in regions.tolist():
                 Ar, br = p.region_rows(r)
-                keep = ~_box_rows(Ar, br)
+                keep = ~box_rows(Ar, br)
                 if keep.any():
                     rows_A.append(Ar[keep])
                     rows_b.append(br[keep])
@@ -295,18 +271,6 @@ class PointLocator:
             starts = np.concatenate([[0], np.cumsum(n_rows)[:-1]]).astype(np.int64) if len(counts) else n_rows
             self._leaves.append(_Leaf(regions, np.ascontiguousarray(A), bb, starts, n_rows,
                                       p.sequence[regions], p.lower[regions], p.upper[regions]))
-
-    @property
-    def depth(self) -> int:
-        def walk(node: int) -> int:
-            if node < 0:
-                return 0
-            return 1 + max(walk(self._left[node]), walk(self._right[node]))
-        return walk(0)
-
-    @property
-    def leaf_sizes(self) -> NDArray[np.int64]:
-        return np.diff(self.tree.leaf_offsets)
 
     def locate(self, th: NDArray[np.float64]) -> Location:
         """Region of the normalised parameter ``th`` with the smallest cost, or region -1."""
@@ -467,7 +431,7 @@ class ValueLocator:
         rows_A, rows_b, counts = [], [], []
         for r in regions.tolist():
             Ar, br = p.region_rows(r)
-            keep = ~_box_rows(Ar, br)
+            keep = ~box_rows(Ar, br)
             if not keep.any():
                 Ar, br, keep = np.zeros((1, Ar.shape[1])), np.ones(1), np.ones(1, dtype=bool)
             Ap = Ar[keep] / h
@@ -513,7 +477,7 @@ class ValueLocator:
                 block = values[lo:hi]
                 g = int(block.argmax())
                 top = float(block[g])
-                regions, A, b, starts, single = self._groups[offset + g]
+                regions, A, b, _, single = self._groups[offset + g]
                 if single:
                     r = regions[0] if (A @ theta - b).max() <= _INSIDE_TOL else -1
                 else:

@@ -40,6 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from clutch_ros.mpc import affine
+from clutch_ros.mpc.lp import solve_lp
 from clutch_ros.mpc.polytope import BLOCK, OK, distinct_rows, facet_probes, first_holding, region_facets
 from clutch_ros.mpc.problem import NTHETA, SequenceProgram
 
@@ -68,7 +69,8 @@ class CriticalRegion:
     ``points[1 + k]`` lies on row ``k``); ``crossable[k]`` whether row ``k`` borders another region
     rather than the parameter box or the mode of step 0, and ``neighbours[k]`` the number of the
     region last found across it (before a QP there: of the region it was entered from, or -1);
-    ``faces[k]`` and ``backs[k]`` its hyperplane, and the reversed one, rounded to 1e-6 and hashed as keys (0 if not crossable).
+    ``faces[k]`` and ``backs[k]`` its hyperplane, and the reversed one, rounded to 1e-6 and hashed as keys
+    (0 if not crossable).
     """
 
     sequence: int
@@ -89,23 +91,6 @@ class CriticalRegion:
     neighbours: list[int] = dataclasses.field(default_factory=list)
     faces: list[int] = dataclasses.field(default_factory=list)
     backs: list[int] = dataclasses.field(default_factory=list)
-
-
-def _lp(cost: NDArray[np.float64], A: NDArray[np.float64], upper: NDArray[np.float64],
-        eq: tuple[NDArray[np.float64], float] | None = None) -> NDArray[np.float64] | None:
-    """Minimise ``cost'x`` subject to ``A x <= upper`` (and one equality row) with DAQP."""
-    import daqp
-
-    n = A.shape[1]
-    sense = np.zeros(A.shape[0], dtype=np.int32)
-    lower = np.full(A.shape[0], -_INF)
-    if eq is not None:
-        A = np.vstack([eq[0][None, :], A])
-        upper = np.concatenate([[eq[1]], upper])
-        lower = np.concatenate([[eq[1]], lower])
-        sense = np.concatenate([np.array([5], dtype=np.int32), sense])
-    x, _, flag, _ = daqp.solve(np.zeros((n, n)), cost, np.ascontiguousarray(A), upper, lower, sense, eps_prox=1e-6)
-    return x if flag >= 1 else None
 
 
 def chebyshev_ball(A: NDArray[np.float64], b: NDArray[np.float64], *,
@@ -132,7 +117,7 @@ def chebyshev_ball(A: NDArray[np.float64], b: NDArray[np.float64], *,
     rhs = np.concatenate([rhs, [2.0]])
     cost = np.zeros(d + 1)
     cost[-1] = -1.0
-    x = _lp(cost, M, rhs, eq)
+    x = solve_lp(cost, M, rhs, equality=eq)
     if x is None:
         return np.zeros(d), -1.0
     return x[:d], float(x[-1])
@@ -144,8 +129,8 @@ def _bounding_box(A: NDArray[np.float64], b: NDArray[np.float64]) -> tuple[NDArr
     for j in range(d):
         e = np.zeros(d)
         e[j] = 1.0
-        lo = _lp(e, A, b)
-        hi = _lp(-e, A, b)
+        lo = solve_lp(e, A, b)
+        hi = solve_lp(-e, A, b)
         if lo is not None:
             lower[j] = lo[j]
         if hi is not None:
@@ -175,7 +160,10 @@ def _facets(A: NDArray[np.float64], b: NDArray[np.float64], start: NDArray[np.fl
 def _facets_daqp(A: NDArray[np.float64], b: NDArray[np.float64]
                  ) -> tuple[NDArray[np.float64], float, NDArray[np.float64], NDArray[np.float64], list[int],
                             NDArray[np.float64]] | None:
-    """:func:`_facets` with one DAQP call per LP: the ball, 14 box ends, one relative ball per row the box cannot rule out."""
+    """:func:`_facets` with one DAQP call per LP.
+
+    The ball, the 14 ends of the box, and one relative ball per row the box cannot rule out.
+    """
     center, radius = chebyshev_ball(A, b)
     if radius < _RADIUS_MIN:
         return None
@@ -287,13 +275,15 @@ class _SequenceExplorer:
 
     def region(self, active: tuple[int, ...], start: NDArray[np.float64] | None = None,
                source: tuple[CriticalRegion, int] | None = None) -> tuple[CriticalRegion | None, list[_Step]]:
-        """Build the region of ``active`` (``start``: a point near it, reached across facet ``k`` of ``region`` in ``source``).
+        """Build the region of ``active``.
+
+        ``start`` is a point near it, reached across facet ``k`` of ``region`` in ``source``.
 
         Also return the points just across its crossable facets (:class:`_Step`).
         """
         p = self.prog
-        status, A, b, n_cross, Z, z0 = affine.active_set_rows(p.H, p.G, self.rhs, self.grad,
-                                                              np.array(active, dtype=np.int64), self.fixed_A, self.fixed_b)
+        status, A, b, n_cross, Z, z0 = affine.active_set_rows(
+            p.H, p.G, self.rhs, self.grad, np.array(active, dtype=np.int64), self.fixed_A, self.fixed_b)
         if status == affine.FAILED:
             status, A, b, n_cross, Z, z0 = self.rows(active)
         if status != affine.OK:
@@ -347,7 +337,7 @@ class _SequenceExplorer:
             if not ok[j]:
                 a, fc = region.A[k], region.points[1 + k]
                 d = directions[j] - (directions[j] @ a) * a
-                x = _lp(-d, region.A, region.b, (a, float(region.b[k])))
+                x = solve_lp(-d, region.A, region.b, equality=(a, float(region.b[k])))
                 if x is None:
                     continue
                 points[j] = x + 0.25 * (fc - x) + _STEP * a
@@ -463,14 +453,15 @@ class _Packed:
             entry[2] += 1
 
     def holding(self, key: int, hint: int, th: NDArray[np.float64]) -> int:
-        """Region ``hint`` (-1: none), or one with hyperplane ``key``, that holds ``th`` by more than :data:`_INSIDE`; -1 if none.
+        """A region that holds ``th`` by more than :data:`_INSIDE`: ``hint``, else one with hyperplane ``key``.
 
-        Only the :data:`_SEARCHED` regions added last with that hyperplane are
-        searched: a longer search costs more than the QP it would save.
+        -1 if none holds it (a ``hint`` of -1 names no region). Only the :data:`_SEARCHED`
+        regions added last with that hyperplane are searched: a longer search costs more
+        than the QP it would save.
         """
         ids, boxes, count, blocks = self.ids.get(key, _NO_IDS)
-        return int(first_holding(th, hint, self.boxes[max(hint, 0)], ids, boxes, blocks, max(count - _SEARCHED, 0), count,
-                                 self.offsets, self.A, self.b, _INSIDE))
+        return int(first_holding(th, hint, self.boxes[max(hint, 0)], ids, boxes, blocks, max(count - _SEARCHED, 0),
+                                 count, self.offsets, self.A, self.b, _INSIDE))
 
 
 _NO_IDS = (np.empty(0, dtype=np.int64), np.empty((0, 0)), 0, np.empty((0, 0)))
@@ -512,7 +503,7 @@ def explore_sequence(prog: SequenceProgram, index: int, *, samples: int = 20000,
     probed = 0
     used = 0
     uncovered = 1.0
-    for used in range(1, rounds + 1):
+    for used in range(1, rounds + 1):  # noqa: B007 - the rounds used are reported after the loop
         points = [th for th in rng.uniform(-1.0, 1.0, (samples, NTHETA)) if ex.admits(th)]
         new_seeds = []
         for th in points:

@@ -30,8 +30,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 __all__ = [
-    "FORMAT_VERSION", "SOLVER_VERSION", "Partition", "PartitionError", "PartitionFormatError",
-    "PartitionMismatchError", "load_partition", "save_partition",
+    "FORMAT_VERSION", "SOLVER_VERSION", "Partition", "SearchTree", "PartitionError", "PartitionFormatError",
+    "PartitionMismatchError", "box_rows", "load_partition", "save_partition",
 ]
 
 FORMAT_VERSION = 1
@@ -73,12 +73,37 @@ class PartitionMismatchError(PartitionError):
 
 
 @dataclasses.dataclass(frozen=True)
+class SearchTree:
+    """Arrays of the search tree over the regions, kept in the partition file for the quadratic cost.
+
+    Node ``n`` tests hyperplane ``plane[n]``: ``planes_A[h] th <= planes_b[h]``
+    goes to ``left[n]``, else ``right[n]``; a child ``c < 0`` is leaf ``-c - 1``,
+    whose regions are ``leaf_regions[leaf_offsets[l]:leaf_offsets[l + 1]]``
+    (built by :func:`~clutch_ros.mpc.locate.build_search_tree`).
+    """
+
+    planes_A: NDArray[np.float64]
+    planes_b: NDArray[np.float64]
+    plane: NDArray[np.int32]
+    left: NDArray[np.int32]
+    right: NDArray[np.int32]
+    leaf_offsets: NDArray[np.int64]
+    leaf_regions: NDArray[np.int32]
+
+
+def box_rows(A: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """Which rows of ``A th <= b`` are faces of the normalised parameter box (``+/- th_j <= 1``)."""
+    big = np.abs(A) > 1e-12
+    return (big.sum(axis=1) == 1) & (np.abs(np.abs(A).max(axis=1) - 1.0) < 1e-12) & (np.abs(b - 1.0) < 1e-12)
+
+
+@dataclasses.dataclass(frozen=True)
 class Partition:
     """Critical regions of all mode sequences (see the module docstring for the layout).
 
     ``offsets[i]:offsets[i+1]`` are the rows of region ``i`` in ``A``, ``b``;
     ``law[i]`` is ``[K | k]`` (2 x 8); ``modes[s]`` the mode sequence ``s``;
-    ``tree`` the :class:`~clutch_ros.mpc.locate.SearchTree` for the quadratic cost (``None``
+    ``tree`` the :class:`SearchTree` for the quadratic cost (``None``
     for the infinity norm, whose point location goes through the value function).
     """
 
@@ -95,7 +120,7 @@ class Partition:
     upper: NDArray[np.float64]
     modes: NDArray[np.int32]
     header: Mapping[str, Any]
-    tree: Any
+    tree: SearchTree | None
     cost_quadratic: NDArray[np.float64] | None = None
 
     @property
@@ -184,7 +209,8 @@ def load_partition(path: str | Path, *, expected_digest: str | None = None,
         with np.load(io.BytesIO(raw), allow_pickle=False) as data:
             contents = {key: data[key] for key in data.files}
     except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, zipfile.LargeZipFile) as exc:
-        raise PartitionFormatError(name, f"not a readable .npz archive, truncated or corrupt ({type(exc).__name__}: {exc})") from None
+        raise PartitionFormatError(
+            name, f"not a readable .npz archive, truncated or corrupt ({type(exc).__name__}: {exc})") from None
     except Exception as exc:  # zlib.error and other decoder failures of a damaged member
         raise PartitionFormatError(name, f"corrupt archive member ({type(exc).__name__}: {exc})") from None
     if "header" not in contents:
@@ -206,8 +232,6 @@ def load_partition(path: str | Path, *, expected_digest: str | None = None,
     if expected_digest is not None and header.get("digest") != expected_digest:
         raise PartitionMismatchError(name, expected_digest, str(header.get("digest")),
                                      _differences(header, expected_header or {}))
-    from clutch_ros.mpc.locate import SearchTree
-
     tree = SearchTree(**{t: contents["tree_" + t] for t in _TREE}) if "tree_plane" in contents else None
     partition = Partition(header=header, cost_quadratic=contents.get("cost_quadratic"), tree=tree,
                           **{k: contents[k] for k in _ARRAYS})
@@ -238,7 +262,7 @@ def _check_shapes(name: str, p: Partition) -> None:
         t = p.tree
         ok = (t.left.shape == t.plane.shape == t.right.shape
               and int(t.leaf_offsets[-1]) == t.leaf_regions.shape[0]
-              and (t.leaf_regions.size == 0 or (0 <= t.leaf_regions.min() and t.leaf_regions.max() < n))
+              and (t.leaf_regions.size == 0 or (t.leaf_regions.min() >= 0 and t.leaf_regions.max() < n))
               and (t.plane.size == 0 or t.plane.max() < t.planes_b.shape[0]))
     if not ok:
         raise PartitionFormatError(name, "inconsistent array shapes")

@@ -28,12 +28,8 @@ solver, so the result never depends on this code converging.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
-
-try:
-    import numba
-except ImportError:  # pragma: no cover - numba is a pinned dependency
-    numba = None
 
 __all__ = ["region_facets", "facet_extreme", "facet_probes", "first_holding", "distinct_rows", "OK"]
 
@@ -259,7 +255,7 @@ def _climb(A, b, c, x, s, basis, Binv, tight):  # type: ignore[no-untyped-def]
                 if y[k] < -1e3 * _DUAL * scale:
                     break
             else:
-                for i in range(m):
+                for i in range(m):  # noqa: SIM110 - numba compiles no generator expression
                     if s[i] < -10.0 * _FEASIBLE:
                         return False
                 return True
@@ -297,7 +293,10 @@ def _climb(A, b, c, x, s, basis, Binv, tight):  # type: ignore[no-untyped-def]
 
 
 def _maximise(A, b, c, x, given):  # type: ignore[no-untyped-def]
-    """``max c'x`` over ``A x <= b`` from the feasible point ``x`` (overwritten with the optimum), rows ``given`` tight there."""
+    """``max c'x`` over ``A x <= b`` from the feasible point ``x``, rows ``given`` tight there.
+
+    ``x`` is overwritten with the optimum.
+    """
     m, n = A.shape
     basis = np.zeros(n, dtype=np.int64)
     Binv = np.zeros((n, n))
@@ -558,7 +557,7 @@ def distinct_rows(A, b, crossing, tol):  # type: ignore[no-untyped-def]
 
 
 def _close(x, y, tol):  # type: ignore[no-untyped-def]
-    for q in range(x.shape[0]):
+    for q in range(x.shape[0]):  # noqa: SIM110 - numba compiles no generator expression
         if abs(x[q] - y[q]) > tol:
             return False
     return True
@@ -584,7 +583,9 @@ def facet_probes(A, b, rows, inside, directions, share, step):  # type: ignore[n
 
 
 def first_holding(th, first, first_box, ids, boxes, blocks, start, count, offsets, A, b, margin):  # type: ignore[no-untyped-def]
-    """A region that holds ``th`` with every row slack above ``margin``: ``first``, else the last such of ``ids[start:count]``; -1 if none.
+    """A region that holds ``th`` with every row slack above ``margin``: ``first``, else the last such of ``ids``.
+
+    Only ``ids[start:count]`` are searched; -1 if none holds ``th``.
 
     Region ``r`` is rows ``offsets[r]:offsets[r + 1]`` of ``A x <= b``. Its
     bounding box (lower ends, then upper ends: ``first_box`` for ``first``,
@@ -627,7 +628,7 @@ def _union(boxes, low, high, out):  # type: ignore[no-untyped-def]
 
 def _in_box(th, box):  # type: ignore[no-untyped-def]
     d = th.shape[0]
-    for q in range(d):
+    for q in range(d):  # noqa: SIM110 - numba compiles no generator expression
         if th[q] < box[q] - _FEASIBLE or th[q] > box[d + q] + _FEASIBLE:
             return False
     return True
@@ -643,27 +644,26 @@ def _holding(th, r, offsets, A, b, margin):  # type: ignore[no-untyped-def]
     return True
 
 
-if numba is not None:
-    _slacks = numba.njit(cache=True)(_slacks)
-    _invert = numba.njit(cache=True)(_invert)
-    _orthogonal = numba.njit(cache=True)(_orthogonal)
-    _ratio = numba.njit(cache=True)(_ratio)
-    _move = numba.njit(cache=True)(_move)
-    _multipliers = numba.njit(cache=True)(_multipliers)
-    _refactor = numba.njit(cache=True)(_refactor)
-    _vertex = numba.njit(cache=True)(_vertex)
-    _climb = numba.njit(cache=True)(_climb)
-    _maximise = numba.njit(cache=True)(_maximise)
-    _chebyshev = numba.njit(cache=True)(_chebyshev)
-    _null_space = numba.njit(cache=True)(_null_space)
-    _on_facet = numba.njit(cache=True)(_on_facet)
-    _facets_at = numba.njit(cache=True)(_facets_at)
-    region_facets = numba.njit(cache=True)(region_facets)
-    facet_extreme = numba.njit(cache=True)(facet_extreme)
-    facet_probes = numba.njit(cache=True)(facet_probes)
-    _close = numba.njit(cache=True)(_close)
-    distinct_rows = numba.njit(cache=True)(distinct_rows)
-    _in_box = numba.njit(cache=True)(_in_box)
-    _holding = numba.njit(cache=True)(_holding)
-    _union = numba.njit(cache=True)(_union)
-    first_holding = numba.njit(cache=True)(first_holding)
+_slacks = numba.njit(cache=True)(_slacks)
+_invert = numba.njit(cache=True)(_invert)
+_orthogonal = numba.njit(cache=True)(_orthogonal)
+_ratio = numba.njit(cache=True)(_ratio)
+_move = numba.njit(cache=True)(_move)
+_multipliers = numba.njit(cache=True)(_multipliers)
+_refactor = numba.njit(cache=True)(_refactor)
+_vertex = numba.njit(cache=True)(_vertex)
+_climb = numba.njit(cache=True)(_climb)
+_maximise = numba.njit(cache=True)(_maximise)
+_chebyshev = numba.njit(cache=True)(_chebyshev)
+_null_space = numba.njit(cache=True)(_null_space)
+_on_facet = numba.njit(cache=True)(_on_facet)
+_facets_at = numba.njit(cache=True)(_facets_at)
+region_facets = numba.njit(cache=True)(region_facets)
+facet_extreme = numba.njit(cache=True)(facet_extreme)
+facet_probes = numba.njit(cache=True)(facet_probes)
+_close = numba.njit(cache=True)(_close)
+distinct_rows = numba.njit(cache=True)(distinct_rows)
+_in_box = numba.njit(cache=True)(_in_box)
+_holding = numba.njit(cache=True)(_holding)
+_union = numba.njit(cache=True)(_union)
+first_holding = numba.njit(cache=True)(first_holding)

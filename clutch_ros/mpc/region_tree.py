@@ -1,7 +1,7 @@
 """Offline half of :class:`~clutch_ros.mpc.kernel.TreeLocator`: the tree of boxes, the neighbours, the feasible sets.
 
 :func:`locator_arrays` turns a partition into the two flat arrays the compiled
-lookup reads (layout in :mod:`~clutch_ros.mpc.kernel`): the tree of boxes that
+lookup reads (layout in :mod:`~clutch_ros.mpc.layout`): the tree of boxes that
 lists, per leaf, the regions that can hold its points (:func:`build_region_tree`),
 each region's bounding box, rows and neighbours across each row
 (:func:`_neighbours`), and per mode sequence the halfspaces of its feasible set
@@ -19,30 +19,17 @@ import zipfile
 from pathlib import Path
 from typing import Any
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from clutch_ros.mpc.kernel import (
-    _F_DOMAIN,
-    _F_LAW_K,
-    _F_P,
-    _F_PB,
-    _F_U,
-    _HEADER,
-    _I_DOMAIN,
-    _I_RPIECE,
-    _LAST,
-    _N,
-    _NSEQ,
-    _NU,
-    _F_LAW_k,
-    numba,
-)
+from clutch_ros.mpc import layout
 from clutch_ros.mpc.locate import ValueLocator
-from clutch_ros.mpc.partition import Partition
+from clutch_ros.mpc.lp import solve_lp
+from clutch_ros.mpc.partition import Partition, box_rows
 from clutch_ros.mpc.problem import MpcProblem
 
-__all__ = ["build_region_tree", "locator_arrays", "cache_dir", "LAYOUT"]
+__all__ = ["build_region_tree", "locator_arrays", "cache_dir"]
 
 TOUCH_TOL = 1e-7
 """Slack (normalised parameter) under which a region still counts as meeting a box of the tree."""
@@ -51,8 +38,6 @@ PRUNE_MARGIN = 1e-8
 _NEIGHBOURS = 8
 """Regions listed across each row for the walk, those whose bounding boxes overlap the region's the most."""
 _CACHE: dict[tuple[object, ...], tuple[NDArray[np.float64], NDArray[np.int64], dict[str, Any]]] = {}
-LAYOUT = 2
-"""Version of the arrays' layout, part of the name of their files in the cache directory."""
 
 
 def build_region_tree(A: NDArray[np.float64], b: NDArray[np.float64], offsets: NDArray[np.int64],
@@ -288,7 +273,7 @@ def locator_arrays(p: Partition, problem: MpcProblem | None, leaf_regions: int,
         h.update(np.ascontiguousarray(part).tobytes())
     if problem is not None:
         h.update(problem.identity("")["digest"].encode())  # type: ignore[union-attr]
-    key = (h.hexdigest()[:24], problem is not None, leaf_regions, max_depth, LAYOUT)
+    key = (h.hexdigest()[:24], problem is not None, leaf_regions, max_depth, layout.VERSION)
     if key in _CACHE:
         return _CACHE[key]
     folder = cache_dir()
@@ -300,9 +285,9 @@ def locator_arrays(p: Partition, problem: MpcProblem | None, leaf_regions: int,
                 floats, ints = z["floats"], z["ints"]
                 stats = {"nodes": int(z["nodes"]), "leaves": int(z["leaves"]), "leaf_regions": z["leaf_regions"],
                          "domain_rows": z["domain_rows"], "pieces": int(z["pieces"])}
-            if ints.dtype == np.int64 and floats.dtype == np.float64 and ints.size > _HEADER \
-                    and ints[_NSEQ] == p.modes.shape[0] and ints[_LAST] + ints[_NSEQ] <= ints.size \
-                    and ints[_F_DOMAIN] <= floats.size:
+            if ints.dtype == np.int64 and floats.dtype == np.float64 and ints.size > layout.HEADER \
+                    and ints[layout.NSEQ] == p.modes.shape[0] and ints[layout.LAST] + ints[layout.NSEQ] <= ints.size \
+                    and ints[layout.F_DOMAIN] <= floats.size:
                 state = (floats, ints, stats)
         except (OSError, ValueError, KeyError, zipfile.BadZipFile):
             state = None
@@ -353,11 +338,11 @@ def _build(p: Partition, problem: MpcProblem | None, leaf_regions: int,
     # Split values in the physical parameter: th[j] <= v  <=>  theta[j] <= c[j] + h[j] v.
     # A leaf also holds one count per sequence (see below).
     records = _preorder(root, dims, c[dims] + h[dims] * split, left, right,
-                        leaf_ptr + nseq * np.arange(leaf_ptr.size) + _HEADER)
+                        leaf_ptr + nseq * np.arange(leaf_ptr.size) + layout.HEADER)
     sizes = np.array([2 + 2 * n + rows[r].shape[0] * (n + 3) for r in range(p.nregions)], np.int64)
     block_at = records.size + np.concatenate([[0], np.cumsum(sizes)[:-1]])
     # The regions across each row, listed after the header, the leaves, the pieces and the warm start.
-    lists_at = _HEADER + items.size + (leaf_ptr.size - 1) * nseq + p.nregions + nseq
+    lists_at = layout.HEADER + items.size + (leaf_ptr.size - 1) * nseq + p.nregions + nseq
     flat = [nb for region in across for nb in region]
     ends = lists_at + np.cumsum([nb.size for nb in flat])
     lists = block_at[np.concatenate(flat)] if flat else np.zeros(0, np.int64)
@@ -371,12 +356,12 @@ def _build(p: Partition, problem: MpcProblem | None, leaf_regions: int,
     float_parts = [records.ravel(), *blocks, P.ravel(), Pb, values._law_K.ravel(), values._law_k.ravel(), np.zeros(nu),
                    np.vstack(domain).ravel()]
     at = np.concatenate([[0], np.cumsum([part.size for part in float_parts])])
-    header = np.zeros(_HEADER, np.int64)
-    header[[_N, _NU, _NSEQ]] = [n, nu, nseq]
-    header[_I_RPIECE] = _HEADER + items.size + (leaf_ptr.size - 1) * nseq
-    header[_LAST] = header[_I_RPIECE] + p.nregions
-    header[_I_DOMAIN] = lists_at + lists.size
-    header[[_F_P, _F_PB, _F_LAW_K, _F_LAW_k, _F_U, _F_DOMAIN]] = at[-7:-1]
+    header = np.zeros(layout.HEADER, np.int64)
+    header[[layout.N, layout.NU, layout.NSEQ]] = [n, nu, nseq]
+    header[layout.I_RPIECE] = layout.HEADER + items.size + (leaf_ptr.size - 1) * nseq
+    header[layout.LAST] = header[layout.I_RPIECE] + p.nregions
+    header[layout.I_DOMAIN] = lists_at + lists.size
+    header[[layout.F_P, layout.F_PB, layout.F_LAW_GAIN, layout.F_LAW_OFFSET, layout.F_U, layout.F_DOMAIN]] = at[-7:-1]
     # Each leaf as, per sequence, the number of its regions and then their blocks.
     leaf_of = np.repeat(np.arange(leaf_ptr.size - 1), np.diff(leaf_ptr))
     seq_of = p.sequence.astype(np.int64)[items]
@@ -397,12 +382,10 @@ def _build(p: Partition, problem: MpcProblem | None, leaf_regions: int,
 
 def _own_rows(p: Partition) -> list[NDArray[np.float64]]:
     """Each region's rows ``[a | b]`` but the faces of the box, in the normalised parameter."""
-    from clutch_ros.mpc.locate import _box_rows
-
     out = []
     for r in range(p.nregions):
         A, b = p.region_rows(r)
-        keep = ~_box_rows(A, b)
+        keep = ~box_rows(A, b)
         out.append(np.hstack([A[keep], b[keep, None]]))
     return out
 
@@ -482,8 +465,6 @@ def _domain_rows(problem: MpcProblem, p: Partition, own: list[NDArray[np.float64
     parameter, proves that the program has no feasible point beyond it; a candidate that fails (a
     row inside the feasible set, whose neighbour the partition lacks) is dropped.
     """
-    from clutch_ros.mpc.mpqp import _lp
-
     out = []
     for s, prog in enumerate(problem.sequences):
         rows = []
@@ -501,16 +482,15 @@ def _domain_rows(problem: MpcProblem, p: Partition, own: list[NDArray[np.float64
         kept = []
         for row in candidates:
             a, beta = row[:d] / np.linalg.norm(row[:d]), row[d] / np.linalg.norm(row[:d])
-            x = _lp(np.concatenate([np.zeros(nz), -a]), M, upper)
+            x = solve_lp(np.concatenate([np.zeros(nz), -a]), M, upper)
             if x is not None and a @ x[nz:] <= beta + 1e-7:
                 kept.append(np.r_[a, beta + 1e-7])
         out.append(np.array(kept).reshape(-1, d + 1))
     return out
 
 
-if numba is not None:
-    _half = numba.njit(cache=True)(_half)
-    _most_per_sequence = numba.njit(cache=True)(_most_per_sequence)
-    _grow = numba.njit(cache=True)(_grow)
-    _preorder = numba.njit(cache=True)(_preorder)
-    _touching = numba.njit(cache=True)(_touching)
+_half = numba.njit(cache=True)(_half)
+_most_per_sequence = numba.njit(cache=True)(_most_per_sequence)
+_grow = numba.njit(cache=True)(_grow)
+_preorder = numba.njit(cache=True)(_preorder)
+_touching = numba.njit(cache=True)(_touching)
