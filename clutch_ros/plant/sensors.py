@@ -216,7 +216,7 @@ class ToothWheel:
             speed = pitch / max(self.edges[1] - self.edges[0], t1 - self.edges[1])
         else:
             speed = 0.0
-        return speed if speed >= self.min_speed and speed > 0.0 else math.nan
+        return speed if speed >= self.min_speed else math.nan
 
 
 def _time_to(angle: float, w0: float, a: float) -> float:
