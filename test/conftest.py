@@ -53,6 +53,7 @@ def ros_isolation() -> Iterator[None]:
     before = {p.name for p in _shm_files()}
     yield
     shutil.rmtree(cache_dir, ignore_errors=True)
+    shutil.rmtree(log_dir, ignore_errors=True)
     for key, value in saved.items():
         if value is None:
             os.environ.pop(key, None)
@@ -71,7 +72,7 @@ class NodeProcess:
     def __init__(self, args: Sequence[str], log_dir: Path, name: str) -> None:
         self.name = name
         self.log_path = log_dir / f"{name}.log"
-        self._log = open(self.log_path, "w")
+        self._log = open(self.log_path, "w")  # noqa: SIM115 (open for the life of the process; stop() closes it)
         self.popen = subprocess.Popen([sys.executable, "-m", "clutch_ros", *args], stdout=self._log,
                                       stderr=subprocess.STDOUT, start_new_session=True, env=os.environ.copy())
 

@@ -49,7 +49,7 @@ def test_lockstep_ros_run_equals_the_headless_run(controller, nodes, tmp_path):
 
 def test_pwlq_acceptance_nominal(nodes, tmp_path):
     """From 2000 rpm with the default reference on the reduced plant, mu 0.2."""
-    m, trace = launch(nodes, tmp_path, "nominal", "--controller", "pwlq", "--duration", "3.0")
+    m, _ = launch(nodes, tmp_path, "nominal", "--controller", "pwlq", "--duration", "3.0")
     assert m["lockup_time_s"] is not None and 0.4 <= m["lockup_time_s"] <= 1.5, m
     assert not m["stalled"] and m["min_engine_rpm"] > 700.0, m
     assert m["ts_tracking_rms_rel"] <= 0.05, m
@@ -95,7 +95,7 @@ def test_explicit_mpc_through_the_nodes_locks_holds_its_constraints_and_matches_
 
     config = load_config(Path(__file__).resolve().parents[1] / "config" / "empc.yaml")
     empc, e_trace = launch(nodes, tmp_path, "empc", "--controller", "empc", "--duration", "3.0")
-    mpc, m_trace = launch(nodes, tmp_path, "mpc", "--controller", "mpc", "--duration", "3.0")
+    _, m_trace = launch(nodes, tmp_path, "mpc", "--controller", "mpc", "--duration", "3.0")
     assert empc["lockup_time_s"] is not None and empc["lockup_time_s"] <= 1.5, empc
     assert empc["infeasible_steps"] == 0 and empc["fallback_steps"] == 0, empc
     dt = config.sample_time
@@ -128,3 +128,43 @@ def test_explicit_mpc_under_friction_error_and_torque_disturbance(offset, nodes,
     headless = simulate(controller="empc", plant=DrivelineParams(clutch_mu=0.3), duration=3.0,
                         disturbance=StepDisturbance(start=0.2, engine_torque=offset))
     assert int(np.sum(headless.infeasible)) == 0 and int(np.sum(headless.fallback)) == 0
+
+
+def _private_tmp(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """A temp directory of the launch's own (its processes' tempfile.gettempdir()), with ROS_LOG_DIR unset
+    so that the launcher chooses where the ROS logs go."""
+    private = tmp_path / "tmp"
+    private.mkdir()
+    monkeypatch.setenv("TMPDIR", str(private))
+    monkeypatch.delenv("ROS_LOG_DIR", raising=False)
+    return private
+
+
+def test_a_launch_leaves_nothing_in_the_temp_directory(nodes, tmp_path, monkeypatch):
+    private = _private_tmp(tmp_path, monkeypatch)
+    _, trace = launch(nodes, tmp_path, "tidy", "--controller", "pi", "--duration", "1.0")
+    assert trace.time.size > 50
+    assert sorted(p.name for p in private.glob("clutch_ros_*")) == []
+    logs = tmp_path / "tidy" / "logs"
+    assert {"recorder.log", "reference.log", "controller.log", "plant.log"} <= {p.name for p in logs.iterdir()}
+    assert any((logs / "ros").iterdir())  # the nodes' own ROS log files
+
+
+def test_ctrl_c_on_a_launch_leaves_nothing_in_the_temp_directory(nodes, tmp_path, monkeypatch):
+    import os
+    import signal
+
+    from conftest import wait_until
+
+    private = _private_tmp(tmp_path, monkeypatch)
+    bag = tmp_path / "interrupted"
+    proc = nodes.start("launch", "--bag", str(bag), "--json", "--no-plot", "--controller", "pi", "--duration", "60.0",
+                       "--mode", "realtime", name="launch-interrupted")
+    # the plant has started: the launch is running, its logs still in the launcher's own temp directory
+    assert wait_until(lambda: any(private.glob("clutch_ros_launch_*/plant.log")) or not proc.alive(), timeout=120.0)
+    assert proc.alive(), proc.output()
+    os.kill(proc.pid, signal.SIGINT)
+    assert proc.wait(timeout=60) == 130, proc.output()
+    assert "interrupted" in proc.output()
+    assert sorted(p.name for p in private.glob("clutch_ros_*")) == []
+    assert (bag / "logs" / "recorder.log").exists()

@@ -13,6 +13,7 @@ import datetime as dt
 import json
 import os
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -209,10 +210,29 @@ def run(args: argparse.Namespace) -> int:
               "mode": args.mode, "engine_rpm": args.engine_rpm, "params_files": [str(p) for p in args.params_file],
               "version": __version__}
     env = _ros_environment()
-    env.setdefault("ROS_LOG_DIR", tempfile.mkdtemp(prefix="clutch_ros_log_"))
+    log_dir = Path(tempfile.mkdtemp(prefix="clutch_ros_launch_"))  # moved to <bag>/logs when the command ends
+    env.setdefault("ROS_LOG_DIR", str(log_dir / "ros"))
     commands = node_arguments(args, bag, config)
-    log_dir = Path(tempfile.mkdtemp(prefix="clutch_ros_launch_"))
-    stack = Stack(log_dir, env)
+    try:
+        return _run(args, bag, commands, Stack(log_dir, env))
+    finally:
+        _keep_logs(log_dir, bag)
+
+
+def _keep_logs(log_dir: Path, bag: Path) -> Path | None:
+    """Move the launch's node logs into ``<bag>/logs`` (when the bag exists) and remove ``log_dir``."""
+    kept = None
+    if log_dir.is_dir() and bag.is_dir():
+        kept = bag / "logs"
+        kept.mkdir(exist_ok=True)
+        for path in log_dir.iterdir():
+            shutil.move(str(path), str(kept / path.name))
+    shutil.rmtree(log_dir, ignore_errors=True)
+    return kept
+
+
+def _run(args: argparse.Namespace, bag: Path, commands: dict[str, list[str]], stack: Stack) -> int:
+    env = stack.env
     timeout = args.timeout or 60.0 + 4.0 * args.duration
     start = time.monotonic()
     try:
@@ -239,7 +259,8 @@ def run(args: argparse.Namespace) -> int:
                 raise LaunchError(_failure_text(stack, [(name, code)]))
     except LaunchError as exc:
         stack.kill_all()
-        print(f"clutch_ros launch failed: {exc}\n(node logs in {log_dir})", file=sys.stderr)
+        kept = _keep_logs(stack.log_dir, bag)
+        print(f"clutch_ros launch failed: {exc}" + (f"\n(node logs in {kept})" if kept else ""), file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         for name in ("plant", *reversed(NODE_ORDER[:-1])):
@@ -248,6 +269,7 @@ def run(args: argparse.Namespace) -> int:
         print("clutch_ros launch: interrupted; nodes stopped", file=sys.stderr)
         return 130
     wall = time.monotonic() - start
+    _keep_logs(stack.log_dir, bag)
     return report(bag, args, wall)
 
 
