@@ -53,6 +53,12 @@ class Recorder:
         self.status.append({kv.key: kv.value for kv in msg.status[0].values})
         self.status_stamps.append(messages.stamp_ns(msg.header.stamp))
 
+    def reached(self, duration: float) -> bool:
+        """The state and the status of the plant's last sample (at ``duration`` s) have arrived."""
+        end = round(duration * 1e9)
+        return (any(messages.stamp_ns(m.header.stamp) >= end for m in self.states[-5:])
+                and any(stamp >= end for stamp in self.status_stamps[-5:]))
+
 
 def plant_args(*params: str) -> list[str]:
     args = ["plant", "--ros-args"]
@@ -67,7 +73,7 @@ def run_lockstep(nodes, ros_peer, name: str) -> list[tuple[int, tuple[float, ...
     # turn into a fail-safe step, which would make the runs differ for a reason other than the plant.
     plant = nodes.start(*plant_args("mode:=lockstep", "duration:=1.0", "command_timeout:=2.0"), name=name)
     assert ros_peer.spin_until(lambda: not plant.alive(), timeout=60.0), plant.output()
-    ros_peer.spin_for(0.3)
+    assert ros_peer.spin_until(lambda: rec.reached(1.0), timeout=10.0), plant.output()
     assert plant.wait(5) == 0, plant.output()
     assert "0 fail-safe events" in plant.output()
     seen: dict[int, JointState] = {}
@@ -104,7 +110,7 @@ def test_realtime_rate_stamps_and_joint_names(nodes, ros_peer):
     plant = nodes.start(*plant_args("mode:=realtime", "open_loop:=true", "duration:=2.0",
                                     "wait_for_subscribers:=1"), name="plant-rt")
     assert ros_peer.spin_until(lambda: not plant.alive(), timeout=30.0), plant.output()
-    ros_peer.spin_for(0.3)
+    assert ros_peer.spin_until(lambda: rec.reached(2.0), timeout=10.0), plant.output()
     stamps = np.array([messages.stamp_ns(m.header.stamp) for m in rec.states])
     assert len(stamps) == 201
     assert np.all(np.diff(stamps) == 10_000_000)
@@ -125,7 +131,7 @@ def test_stale_command_opens_the_clutch_within_the_timeout(nodes, ros_peer):
     rec = Recorder(ros_peer, answer=answer)
     plant = nodes.start(*plant_args("mode:=realtime", "duration:=2.0", "command_timeout:=0.05"), name="plant-stale")
     assert ros_peer.spin_until(lambda: not plant.alive(), timeout=30.0), plant.output()
-    ros_peer.spin_for(0.3)
+    assert ros_peer.spin_until(lambda: rec.reached(2.0), timeout=10.0), plant.output()
     failsafe = np.array([s["failsafe"] == "true" for s in rec.status])
     stamps = np.array(rec.status_stamps)
     demand = np.array([float(s["clutch_demand"]) for s in rec.status])
@@ -144,7 +150,7 @@ def test_nan_commands_are_rejected_counted_and_trigger_the_failsafe(nodes, ros_p
     rec = Recorder(ros_peer, answer=lambda stamp, msg: Command(clutch_torque=math.nan, engine_torque=10.0))
     plant = nodes.start(*plant_args("mode:=realtime", "duration:=1.0"), name="plant-nan")
     assert ros_peer.spin_until(lambda: not plant.alive(), timeout=30.0), plant.output()
-    ros_peer.spin_for(0.3)
+    assert ros_peer.spin_until(lambda: rec.reached(1.0), timeout=10.0), plant.output()
     last = rec.status[-1]
     assert int(last["rejected_commands"]) >= 90
     assert last["failsafe"] == "true"
@@ -189,7 +195,8 @@ def test_parameter_service_refuses_with_a_reason(nodes, ros_peer):
                         name="plant-param")
     client = ros_peer.node.create_client(SetParameters, "/plant/set_parameters")
     assert ros_peer.spin_until(client.service_is_ready, timeout=30.0), plant.output()
-    request = SetParameters.Request(parameters=[Parameter("command_timeout", Parameter.Type.DOUBLE, 99.0).to_parameter_msg()])
+    request = SetParameters.Request(
+        parameters=[Parameter("command_timeout", Parameter.Type.DOUBLE, 99.0).to_parameter_msg()])
     future = client.call_async(request)
     assert ros_peer.spin_until(future.done, timeout=10.0)
     result = future.result().results[0]
