@@ -1,4 +1,8 @@
-"""The writer's memory does not grow with the recording, and its spooled summary is a correct MCAP index."""
+"""The writer's memory grows by one chunk index per chunk and not with the messages; its summary indexes every chunk.
+
+mcap's writer keeps the chunk indexes for the summary it writes on close: about
+1.1 kB per chunk with ten channels, whatever the number of messages in a chunk.
+"""
 
 from __future__ import annotations
 
@@ -22,15 +26,15 @@ class ManualClock:
         return self.now
 
 
-def write_chunks(writer: BagWriter, clock: ManualClock, chunks: int, first: int) -> int:
-    """Fifty samples on every topic per chunk (0.5 s at 100 Hz); returns the next sample number."""
+def write_chunks(writer: BagWriter, clock: ManualClock, chunks: int, first: int, samples: int = 50) -> int:
+    """``samples`` samples on every topic per chunk (0.5 s at 100 Hz by default); returns the next sample number."""
     k = first
     for _ in range(chunks):
-        for _ in range(50):
+        for _ in range(samples):
             for topic in TOPICS:
                 writer.write(topic, PAYLOAD, log_time_ns=k * 10_000_000)
             k += 1
-            clock.now += 0.01
+            clock.now += 0.5 / samples
     return k
 
 
@@ -41,24 +45,33 @@ def open_writer(path: Path, clock: ManualClock) -> BagWriter:
     return writer
 
 
-def test_memory_per_chunk_stays_flat(tmp_path: Path) -> None:
+def grown_per_chunk(path: Path, chunks: int, samples: int) -> float:
+    """Bytes the writer holds more after ``chunks`` chunks of ``samples`` samples per topic, per chunk."""
     clock = ManualClock()
-    writer = open_writer(tmp_path / "bag", clock)
-    k = write_chunks(writer, clock, 50, 0)
+    writer = open_writer(path, clock)
+    k = write_chunks(writer, clock, 50, 0, samples)
     tracemalloc.start()
     try:
         before = tracemalloc.take_snapshot()
-        write_chunks(writer, clock, 400, k)  # 200 s of a 100 Hz, ten-topic recording
+        write_chunks(writer, clock, chunks, k, samples)
         after = tracemalloc.take_snapshot()
     finally:
         tracemalloc.stop()
-    grown = sum(stat.size_diff for stat in after.compare_to(before, "filename"))
     writer.close()
-    # Held as objects, the chunk indexes alone would be about 1 kB per chunk (400 kB here).
-    assert grown < 80 * 1024, f"{grown / 400:.0f} B per chunk"
+    return sum(stat.size_diff for stat in after.compare_to(before, "filename")) / chunks
 
 
-def test_spooled_chunk_indexes_index_every_chunk(tmp_path: Path) -> None:
+def test_memory_grows_by_one_chunk_index_per_chunk(tmp_path: Path) -> None:
+    # 200 s of a 100 Hz, ten-topic recording, then as many chunks of twice the messages.
+    per_chunk = grown_per_chunk(tmp_path / "bag", 400, 50)
+    assert per_chunk < 1280, f"{per_chunk:.0f} B per chunk"
+    # What the writer keeps is per chunk (its index), not per message: 500 more messages a chunk
+    # add less than 128 B to it (a reference kept per message would add 4 kB).
+    fuller = grown_per_chunk(tmp_path / "fuller", 400, 100)
+    assert fuller < per_chunk + 128, f"{per_chunk:.0f} B, {fuller:.0f} B per chunk"
+
+
+def test_chunk_indexes_index_every_chunk(tmp_path: Path) -> None:
     clock = ManualClock()
     writer = open_writer(tmp_path / "bag", clock)
     samples = write_chunks(writer, clock, 40, 0)

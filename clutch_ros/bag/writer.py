@@ -7,21 +7,22 @@ and when ``chunk_interval`` seconds have passed since the last one, so a
 process that dies without closing the file loses at most the last interval:
 every complete chunk before it stays readable (:mod:`clutch_ros.bag.reader`
 recovers such files).
+
+mcap's writer keeps one chunk index per chunk in memory until it writes the
+summary on close: about 1 kB per chunk with nine or ten channels, so at the
+recorder's two chunks a second (``chunk_interval`` 0.5 s) memory grows by
+about 7.4 MB per hour of recording.
 """
 
 from __future__ import annotations
 
-import struct
-import tempfile
 import time
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Any
 
 import yaml
-from mcap.data_stream import RecordBuilder
-from mcap.records import ChunkIndex
 from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 
@@ -36,56 +37,6 @@ COMPRESSIONS = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none"
 
 class BagWriteError(RuntimeError):
     """The bag cannot be created or written; names the path or topic."""
-
-
-class _RawRecord:
-    """A record already serialized: ``write`` copies its bytes into the summary."""
-
-    __slots__ = ("data",)
-
-    def __init__(self, data: bytes) -> None:
-        self.data = data
-
-    def write(self, stream: RecordBuilder) -> None:
-        stream.write(self.data)
-
-
-class ChunkIndexSpool:
-    """The chunk index records of a bag being written, held in an anonymous temporary file.
-
-    The MCAP summary repeats one chunk index per chunk. As Python objects they
-    cost about 1 kB each with ten channels, which a recorder writing two chunks
-    a second would keep for the whole recording: 1.2 MB every 10 minutes. Spooled
-    as serialized records they cost no memory; the MCAP writer reads them back
-    once, when it writes the summary.
-    """
-
-    _LENGTH = struct.Struct("<BQ")
-
-    def __init__(self) -> None:
-        self._file = tempfile.TemporaryFile(prefix="clutch_ros_chunk_index_")
-        self._count = 0
-
-    def append(self, index: ChunkIndex) -> None:
-        builder = RecordBuilder()
-        index.write(builder)
-        self._file.write(builder.end())
-        self._count += 1
-
-    def __len__(self) -> int:
-        return self._count
-
-    def __iter__(self) -> Iterator[_RawRecord]:
-        self._file.flush()
-        self._file.seek(0)
-        for _ in range(self._count):
-            head = self._file.read(self._LENGTH.size)
-            _, length = self._LENGTH.unpack(head)
-            yield _RawRecord(head + self._file.read(length))
-        self._file.seek(0, 2)
-
-    def close(self) -> None:
-        self._file.close()
 
 
 class BagWriter:
@@ -126,11 +77,6 @@ class BagWriter:
         self._clock = clock
         self._stream = self.file_path.open("wb")
         self._mcap = McapWriter(self._stream, chunk_size=chunk_size, compression=COMPRESSIONS[compression])
-        # The writer's own list of chunk indexes grows with the recording; the spool does not.
-        if not isinstance(getattr(self._mcap, "_Writer__chunk_indices", None), list):
-            raise BagWriteError("this mcap version keeps its chunk indexes differently; pin mcap==1.6.0")
-        self._chunk_indexes = ChunkIndexSpool()
-        self._mcap._Writer__chunk_indices = self._chunk_indexes  # type: ignore[attr-defined]
         self._mcap.start(profile="ros2", library=f"clutch_ros-{__version__}")
         self._stream.flush()  # a file killed before its first chunk still shows it is MCAP
         self._topics: dict[str, TopicInfo] = {}
@@ -232,7 +178,6 @@ class BagWriter:
             information, default_flow_style=False, sort_keys=False).strip()})
         self._mcap.finish()
         self._stream.close()
-        self._chunk_indexes.close()
         self.closed = True
         write_metadata_yaml(self.path, information)
         return self.path
