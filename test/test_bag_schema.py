@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import re
 
 import pytest
@@ -25,13 +26,19 @@ def sections(text: str) -> dict[str, str]:
     return result
 
 
-def installed(type_name: str) -> str:
+def installed(type_name: str, suffix: str = ".msg") -> str:
     package, _, name = type_name.replace("/msg/", "/").partition("/")
     for share in share_directories():
-        path = share / package / "msg" / f"{name}.msg"
+        path = share / package / "msg" / f"{name}{suffix}"
         if path.is_file():
             return path.read_text(encoding="utf-8")
     raise AssertionError(f"{type_name} not installed")
+
+
+def rosidl_hash(type_name: str) -> str:
+    """The RIHS01 hash rosidl wrote into the type's installed ``.json`` type description."""
+    entries = json.loads(installed(type_name, ".json"))["type_hashes"]
+    return next(entry["hash_string"] for entry in entries if entry["type_name"] == type_name)
 
 
 @pytest.mark.parametrize("type_name", TYPES)
@@ -60,6 +67,7 @@ def test_hash_of_the_written_definition_is_the_installed_type_hash(type_name: st
     store.register(get_types_from_msg(message_definition(type_name), type_name))
     assert store.hash_rihs01(type_name) == type_hash(type_name)
     assert type_hash(type_name) == get_typestore(Stores.ROS2_JAZZY).hash_rihs01(type_name)
+    assert type_hash(type_name) == rosidl_hash(type_name)
 
 
 def test_unknown_type_names_the_type() -> None:

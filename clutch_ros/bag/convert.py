@@ -1,4 +1,4 @@
-"""Between bags and :class:`~clutch_ros.core.trace.RunTrace`: the topics of SPEC section 4 as aligned arrays.
+"""Between bags and :class:`~clutch_ros.core.trace.RunTrace`: the topics of docs/interface.md as aligned arrays.
 
 :func:`load_trace` reads a recorded launch. Samples are the stamps of
 ``/driveline/joint_states``; every other topic is matched to them by header
@@ -10,7 +10,7 @@ are looked up by name.
 :func:`write_trace` is the inverse: it serializes a trace into the same
 topics, so the analysis can be tested on runs with known answers and the
 headless simulator can store its runs as bags. Serialization uses the
-installed ``.msg`` definitions (mcap_ros2's CDR encoder); nothing here imports
+installed ``.msg`` definitions (rosbags' CDR serializer); nothing here imports
 rclpy.
 """
 
@@ -21,18 +21,21 @@ import math
 import struct
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from mcap_ros2._dynamic import serialize_dynamic
+from rosbags.interfaces import Nodetype
 
 from clutch_ros.bag import cdr
 from clutch_ros.bag.metadata import RUN_RECORD, parse_record
 from clutch_ros.bag.reader import BagError, BagReader, CorruptBagError
-from clutch_ros.bag.schema import message_definition
+from clutch_ros.bag.schema import full_type_name, type_store
 from clutch_ros.bag.writer import BagWriter
 from clutch_ros.core.topics import JOINTS, REFERENCE_FIELDS, TOPICS, topic
 from clutch_ros.core.trace import DEFAULT_LOCK_BAND, RunTrace
+
+if TYPE_CHECKING:
+    from rosbags.typesys.store import Typestore
 
 __all__ = [
     "STATE_TOPIC", "COMMAND_TOPIC", "REFERENCE_TOPIC", "ANALYSIS_TOPICS",
@@ -56,12 +59,45 @@ class MissingTopicError(BagError):
 
 
 # ----------------------------------------------------------------------------- encoding
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def encoder(type_name: str) -> Callable[[Mapping[str, Any]], bytes]:
-    """CDR encoder for ``type_name`` taking a nested mapping of field values."""
-    encoders = serialize_dynamic(type_name, message_definition(type_name))
-    fn = encoders[type_name]
-    return lambda fields: bytes(fn(fields))
+    """CDR encoder for ``type_name`` taking a nested mapping of field values.
+
+    A field left out takes its zero value (0, ``False``, ``""``, an empty sequence,
+    a message of zero values); a fixed-size array is padded with them.
+    """
+    store, name = type_store(type_name), full_type_name(type_name)
+    return lambda fields: bytes(store.serialize_cdr(_message(store, name, fields), name))
+
+
+def _message(store: Typestore, name: str, fields: Mapping[str, Any] | None) -> Any:
+    """The rosbags message object of type ``name`` with the values in ``fields``."""
+    fields = fields or {}
+    _, entries = store.fielddefs[name]
+    return store.types[name](*(_field(store, desc, fields.get(field)) for field, desc in entries))
+
+
+def _field(store: Typestore, desc: Any, value: Any) -> Any:
+    kind, detail = desc
+    if kind == Nodetype.NAME:
+        return _message(store, detail, value)
+    if kind == Nodetype.BASE:
+        base = detail[0]
+        if base == "string":
+            return "" if value is None else str(value)
+        if base == "bool":
+            return bool(value)
+        return (float if base.startswith("float") else int)(value or 0)
+    (item_kind, item), length = detail
+    values = list(value) if value is not None else []
+    if kind == Nodetype.ARRAY:
+        values = values[:length] + [None] * (length - len(values))
+    if item_kind == Nodetype.NAME:
+        return [_message(store, item, v) for v in values]
+    if item[0] == "string":
+        return ["" if v is None else str(v) for v in values]
+    dtype = {"bool": np.bool_, "byte": np.uint8, "char": np.uint8}.get(item[0], item[0])
+    return np.array([0 if v is None else v for v in values], dtype=dtype)
 
 
 def _stamp(ns: int) -> dict[str, int]:
@@ -146,7 +182,7 @@ def write_trace(trace: RunTrace, path: str | Path, *, topics: Iterable[str] | No
                 log_offset_ns: int = 0) -> Path:
     """Write ``trace`` as a bag at ``path`` (a new directory); returns it.
 
-    ``topics`` limits the topics written (all of SPEC section 4 by default);
+    ``topics`` limits the topics written (all of docs/interface.md by default);
     ``records`` are MCAP metadata records (name -> key-value mapping); log
     times are the stamps plus ``log_offset_ns``.
     """
@@ -174,13 +210,14 @@ def stamped_types() -> set[str]:
     """Message types of :data:`TOPICS` whose CDR begins with a stamp (a ``Header`` or a ``Time``)."""
     result = set()
     for t in TOPICS:
-        for line in message_definition(t.type).splitlines():
-            words = line.split("#", 1)[0].split()
-            if len(words) >= 2 and "=" not in line:
-                if words[0] in ("std_msgs/Header", "builtin_interfaces/Time", "Header"):
-                    result.add(t.type)
-                break
+        _, entries = type_store(t.type).fielddefs[full_type_name(t.type)]
+        if entries and entries[0][1] in _STAMPS:
+            result.add(t.type)
     return result
+
+
+_STAMPS = ((Nodetype.NAME, "std_msgs/msg/Header"), (Nodetype.NAME, "builtin_interfaces/msg/Time"))
+"""First fields that put a stamp at the start of a message's CDR."""
 
 
 def cdr_stamp_ns(data: bytes) -> int | None:
@@ -392,7 +429,7 @@ def recover_bag(source: str | Path | BagReader, destination: str | Path) -> Path
         for name, record in reader.metadata.items():
             if name != "rosbag2":
                 writer.add_metadata(name, record)
-        for channel_id, channel in sorted(reader.channels.items()):
+        for _, channel in sorted(reader.channels.items()):
             schema = reader.schemas.get(channel.schema_id)
             if schema is None:
                 continue

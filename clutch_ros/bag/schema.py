@@ -1,10 +1,13 @@
-"""Message definitions and type hashes from the installed interface packages.
+"""Message definitions, type stores and type hashes from the installed interface packages.
 
 The recorder writes each schema the way rosbag2 does
-(``rosbag2_cpp::LocalMessageDefinitionSource``): the root ``.msg`` text first,
-then every dependency, depth first in sorted order and each once, preceded by
-a line of 80 ``=`` and a ``MSG: pkg/Name`` line. The RIHS01 type hash comes
-from the ``.json`` type description that rosidl installs next to each ``.msg``.
+(``rosbag2_cpp::LocalMessageDefinitionSource``): the text of the root ``.msg``
+file first, then every dependency, depth first in sorted order and each once,
+preceded by a line of 80 ``=`` and a ``MSG: pkg/Name`` line. The files are
+parsed by rosbags (:func:`rosbags.typesys.get_types_from_msg`), which names the
+dependencies; the parsed types go into one rosbags type store, which serializes
+messages (:func:`type_store`) and computes the RIHS01 type hash
+(:func:`type_hash`), the one rosidl installs in each type's ``.json``.
 
 Interface packages are found through the ament index (``AMENT_PREFIX_PATH``),
 then under ``sys.prefix/share`` and ``$VIRTUAL_ENV/share``, which is where the
@@ -14,25 +17,31 @@ then under ``sys.prefix/share`` and ``$VIRTUAL_ENV/share``, which is where the
 from __future__ import annotations
 
 import functools
-import json
 import os
 import re
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-__all__ = ["DefinitionNotFoundError", "message_definition", "type_hash", "share_directories", "split_type_name"]
+from rosbags.interfaces import Nodetype
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+if TYPE_CHECKING:
+    from rosbags.typesys.store import Typestore
+
+__all__ = ["DefinitionNotFoundError", "message_definition", "type_hash", "type_store", "share_directories",
+           "split_type_name", "full_type_name"]
 
 SEPARATOR = "=" * 80
 """Line between the definitions of a ``ros2msg`` schema."""
 
 _TYPE_NAME = re.compile(r"^([A-Za-z0-9_]+)(?:/[A-Za-z0-9_]+)*/(?:msg/)?([A-Za-z0-9_]+)$")
-_FIELD_TYPE = re.compile(r"(?:^|\n)\s*([A-Za-z0-9_/]+)(?:\[[^\]]*\])?\s+")
-_PRIMITIVES = frozenset({"bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16",
-                         "int32", "uint32", "int64", "uint64", "string", "wstring"})
+_STORE = get_typestore(Stores.EMPTY)
+"""The types parsed so far (rosbags keeps each type once, and refuses a second, different definition)."""
 
 
 class DefinitionNotFoundError(LookupError):
-    """No installed ``.msg`` (or ``.json``) file for a message type; names the type and where it looked."""
+    """No installed ``.msg`` file for a message type; names the type and where it looked."""
 
     def __init__(self, type_name: str, searched: list[Path]) -> None:
         where = ", ".join(str(p) for p in searched) or "(no share directories found)"
@@ -62,28 +71,31 @@ def share_directories() -> list[Path]:
     return result
 
 
-@functools.lru_cache(maxsize=None)
-def _interface_file(package: str, name: str, suffix: str) -> Path:
+@functools.cache
+def _msg_file(package: str, name: str) -> Path:
     searched = []
     for share in share_directories():
-        candidate = share / package / "msg" / f"{name}{suffix}"
+        candidate = share / package / "msg" / f"{name}.msg"
         searched.append(candidate)
         if candidate.is_file():
             return candidate
     raise DefinitionNotFoundError(f"{package}/msg/{name}", searched)
 
 
-def _dependencies(text: str, package: str) -> list[str]:
+def _dependencies(text: str, package: str, short: str) -> list[str]:
+    """The message types the fields of one ``.msg`` text name, as ``pkg/Name``, sorted."""
+    full = f"{package}/msg/{short}"
+    _, fields = get_types_from_msg(text, full)[full]
     found = set()
-    for match in _FIELD_TYPE.finditer(text):
-        field_type = match.group(1)
-        if field_type in _PRIMITIVES:
-            continue
-        found.add(field_type if "/" in field_type else f"{package}/{field_type}")
+    for _, (kind, detail) in fields:
+        if kind in (Nodetype.ARRAY, Nodetype.SEQUENCE):
+            kind, detail = detail[0]
+        if kind == Nodetype.NAME:
+            found.add("/".join(split_type_name(detail)))
     return sorted(found)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def message_definition(type_name: str) -> str:
     """Full ``ros2msg`` schema text of ``type_name``, dependencies included (rosbag2 layout).
 
@@ -98,9 +110,9 @@ def message_definition(type_name: str) -> str:
         if depth <= 0:
             raise RecursionError(f"message definition of {type_name!r} nests too deeply")
         package, short = split_type_name(name)
-        text = _interface_file(package, short, ".msg").read_text(encoding="utf-8")
+        text = _msg_file(package, short).read_text(encoding="utf-8")
         result = text
-        for dependency in _dependencies(text, package):
+        for dependency in _dependencies(text, package, short):
             if dependency not in seen:
                 seen.add(dependency)
                 result += f"\n{SEPARATOR}\nMSG: {dependency}\n" + append(dependency, depth - 1)
@@ -109,13 +121,26 @@ def message_definition(type_name: str) -> str:
     return append(type_name, 50)
 
 
-@functools.lru_cache(maxsize=None)
-def type_hash(type_name: str) -> str:
-    """RIHS01 type description hash of ``type_name`` (``'RIHS01_<64 hex>'``)."""
+def full_type_name(type_name: str) -> str:
+    """``'sensor_msgs/JointState'`` or ``'sensor_msgs/msg/JointState'`` -> ``'sensor_msgs/msg/JointState'``."""
     package, short = split_type_name(type_name)
-    path = _interface_file(package, short, ".json")
-    full = f"{package}/msg/{short}"
-    for entry in json.loads(path.read_text(encoding="utf-8")).get("type_hashes", []):
-        if entry.get("type_name") == full:
-            return str(entry["hash_string"])
-    raise DefinitionNotFoundError(full, [path])
+    return f"{package}/msg/{short}"
+
+
+@functools.cache
+def type_store(type_name: str) -> Typestore:
+    """The rosbags type store that holds ``type_name`` and its dependencies, parsed from :func:`message_definition`.
+
+    Raises
+    ------
+    DefinitionNotFoundError
+        If the ``.msg`` of the type or of one of its dependencies is not installed.
+    """
+    _STORE.register(get_types_from_msg(message_definition(type_name), full_type_name(type_name)))
+    return _STORE
+
+
+@functools.cache
+def type_hash(type_name: str) -> str:
+    """RIHS01 type description hash of ``type_name`` (``'RIHS01_<64 hex>'``), from its installed definition."""
+    return type_store(type_name).hash_rihs01(full_type_name(type_name))
