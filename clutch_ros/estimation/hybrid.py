@@ -65,8 +65,9 @@ the update:
   while the estimated speed is above the sensor's minimum speed by
   ``dropped_margin`` (below it, NaN is the sensor's normal dropout);
 * the engine torque estimate is **biased** when a two-sided CUSUM of its
-  normalised innovation, with drift ``bias_drift`` and threshold
-  ``bias_threshold``, crosses.
+  normalised innovation less the innovation's slow mean (time constant
+  ``bias_baseline_time``: the estimate's constant bias is no fault, a step is),
+  with drift ``bias_drift`` and threshold ``bias_threshold``, crosses.
 """
 
 from __future__ import annotations
@@ -139,8 +140,11 @@ class EstimatorParams(ParamsBase):
                                 lo=1, hi=1000)
     dropped_margin: float = spec(3.0, "how far above the sensor's minimum speed the estimate must be for a NaN "
                                  "to count", unit="rad/s", lo=0.0, hi=100.0)
-    bias_drift: float = spec(2.0, "CUSUM drift on the normalised engine-torque innovation", lo=0.0, hi=100.0)
-    bias_threshold: float = spec(10.0, "CUSUM threshold of the engine-torque bias alarm", lo=0.1, hi=1e4)
+    bias_drift: float = spec(1.0, "CUSUM drift on the normalised engine-torque innovation", lo=0.0, hi=100.0)
+    bias_threshold: float = spec(5.0, "CUSUM threshold of the engine-torque bias alarm", lo=0.1, hi=1e4)
+    bias_baseline_time: float = spec(0.5, "time constant of the slow mean of the normalised engine-torque innovation "
+                                     "(the estimate's constant bias) the CUSUM is taken from", unit="s",
+                                     lo=0.01, hi=1000.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -250,6 +254,7 @@ class DrivelineEstimator:
         self.load = p.vehicle_mass * p.gravity * math.sin(p.grade) * p.wheel_radius
         self.limit = TorqueLimit(p)
         self.static_ratio = p.static_friction_ratio
+        self.baseline_gain = 1.0 - math.exp(-dt / q.bias_baseline_time)
         self.maps = []
         self.rates = []
         for mode in (SLIP, STICK):
@@ -299,6 +304,7 @@ class DrivelineEstimator:
         self.frozen_from = {c: math.nan for c in SPEEDS}
         self.missing = {c: 0 for c in SPEEDS}
         self.cusum = [0.0, 0.0]
+        self.baseline = 0.0
 
     def _initial(self, y: dict[str, float]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         p, q = self.design, self.params
@@ -427,8 +433,10 @@ class DrivelineEstimator:
             return
         h = H[3]
         s = math.sqrt(float(h @ P @ h) + self.R[3, 3])
-        r = nu / s
         q = self.params
+        # the estimate's own bias is constant: the CUSUM looks at steps away from the slow mean
+        r = nu / s - self.baseline
+        self.baseline += self.baseline_gain * (nu / s - self.baseline)
         self.cusum[0] = max(0.0, self.cusum[0] + r - q.bias_drift)
         self.cusum[1] = max(0.0, self.cusum[1] - r - q.bias_drift)
         if max(self.cusum) > q.bias_threshold:
@@ -477,7 +485,7 @@ class DrivelineEstimator:
         self.nis_history.append((nis, rows))
         self.nis_sum += nis
         self.nis_rows_sum += rows
-        finite = bool(np.all(np.isfinite(z)) and np.all(np.isfinite(P)) and np.all(np.diag(P) >= 0.0))
+        finite = math.isfinite(float(z.sum()) + float(P.sum())) and float(P.diagonal().min()) >= 0.0
         full = len(self.nis_history) == self.nis_history.maxlen
         n = self.nis_rows_sum
         bound = self.nis_bound[min(n, self.nis_bound.size) - 1] if n > 0 else math.inf

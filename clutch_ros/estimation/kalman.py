@@ -63,6 +63,12 @@ def update(x: Array, P: Array, z: Array, H: Array, R: Array) -> tuple[Array, Arr
     S : array (k, k), the innovation covariance of the ``k`` rows used;
     nis : float, :math:`\\nu^T S^{-1} \\nu` over the rows used (0 when none);
     rows : int, ``k``.
+
+    Raises
+    ------
+    KalmanError
+        When the shapes do not fit, or ``S`` is singular, has a diagonal entry
+        that is not positive, or gives a negative NIS.
     """
     z = np.asarray(z, dtype=float)
     if z.ndim != 1 or H.shape != (z.size, x.size) or R.shape != (z.size, z.size):
@@ -78,15 +84,15 @@ def update(x: Array, P: Array, z: Array, H: Array, R: Array) -> tuple[Array, Arr
     PHt = P @ H.T
     S = H @ PHt + R
     try:
-        factor = np.linalg.cholesky(S)
+        S_inv = np.linalg.inv(S)
     except np.linalg.LinAlgError:
-        raise KalmanError("S", "the innovation covariance is not positive definite") from None
-    # K = P H^T S^-1 through the Cholesky factor: S = L L^T
-    G = np.linalg.solve(factor, PHt.T)  # L^-1 H P
-    K = np.linalg.solve(factor.T, G).T
-    a = np.linalg.solve(factor, nu)
+        raise KalmanError("S", "the innovation covariance is singular") from None
+    nis = float(nu @ S_inv @ nu)
+    if not nis >= 0.0 or np.any(np.diagonal(S) <= 0.0):
+        raise KalmanError("S", "the innovation covariance is not positive definite")
+    K = PHt @ S_inv
     x_post = x + K @ nu
     I_KH = np.eye(x.size) - K @ H
     P_post = I_KH @ P @ I_KH.T + K @ R @ K.T
     innovation[used] = nu
-    return x_post, P_post, innovation, S, float(a @ a), k
+    return x_post, P_post, innovation, S, nis, k
