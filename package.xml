@@ -27,11 +27,11 @@
   <exec_depend>python3-pandas</exec_depend>
   <exec_depend>python3-numba</exec_depend>
   <exec_depend>mcap-ros2-support</exec_depend>
+  <exec_depend>python3-rosbags-pip</exec_depend>
   <!-- highspy and daqp have no rosdep rule: pip install highspy daqp -->
   <exec_depend>python3-cvxpy-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
-  <test_depend>python3-rosbags-pip</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

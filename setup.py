@@ -32,8 +32,12 @@ setup(
         "pyyaml>=6",
         "matplotlib>=3.6",
         "tqdm>=4.60",
-        "mcap>=1.1",
+        "pandas>=1.5",
+        # the public Writer.flush(), which closes a chunk on the recorder's timer: not in 1.4, in 1.6.0
+        "mcap>=1.6.0",
         "mcap-ros2-support>=0.5",
+        # message definitions, CDR serialization and RIHS01 hashes (Typestore.fielddefs since 0.10.2)
+        "rosbags>=0.10.2",
         "highspy>=1.7",
         "daqp>=0.5",
         "numba>=0.60",
@@ -41,7 +45,8 @@ setup(
     extras_require={
         "ros": ["ros-jazzy-rclpy", "ros-jazzy-common-interfaces", "ros-jazzy-rmw-fastrtps-cpp"],
         "synthesis": ["cvxpy>=1.4", "clarabel>=0.7"],
-        "test": ["pytest>=7", "rosbags>=0.9"],
+        # the tests compare type hashes with rosbags' Jazzy type store (since 0.10.4)
+        "test": ["pytest>=7", "rosbags>=0.10.4"],
     },
     zip_safe=False,
     entry_points={"console_scripts": ["clutch_ros = clutch_ros.cli:main"]},
