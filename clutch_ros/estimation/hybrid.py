@@ -409,7 +409,7 @@ class DrivelineEstimator:
 
     def _filter(self, m: int, values: dict[str, float], stamp_ns: int) -> None:
         self._diagnose(values, stamp_ns * 1e-9)
-        if m == 0 or self.z is None:
+        if m == 0 or self.z is None or self.P is None:
             self.z, self.P = self._initial(values)
         else:
             command = self.commands[0]  # applied over [m - 1, m]

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
+
 from clutch_ros.core.params import DrivelineParams
 from clutch_ros.core.signals import Command, Measurement
 from clutch_ros.core.trace import RunTrace
@@ -31,10 +33,12 @@ def estimate_trace(trace: RunTrace, plant: DrivelineParams, *, sensors: SensorPa
     estimator = DrivelineEstimator(params, design or DrivelineParams(), sensors)
     measurements: list[Measurement] = []
     estimates: list[Estimate] = []
+    demand = np.asarray(trace.clutch_demand, dtype=float)
+    request = np.asarray(trace.engine_request, dtype=float)
     command: Command | None = None
     for k, sample in enumerate(samples_from_trace(trace, plant)):
         y = model.measure(sample)
         measurements.append(y)
         estimates.append(estimator.step(y, command))
-        command = Command(float(trace.clutch_demand[k]), float(trace.engine_request[k]))
+        command = Command(float(demand[k]), float(request[k]))
     return measurements, estimates
