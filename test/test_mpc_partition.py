@@ -198,12 +198,12 @@ def test_the_tree_lists_every_region_that_contains_a_point_of_its_leaf() -> None
     p = load_partition(packaged_partition_path())
     values = ValueLocator(p, warm_start=False)
     piece = np.full(p.nregions, -1, np.int64)
-    for g, group in enumerate(values._groups):
+    for g, group in enumerate(values.piece_regions):
         piece[group[0]] = g
     h, c = p.halfwidth, p.center
     root, dims, split, left, right, leaf_ptr, items = build_region_tree(
-        p.A, p.b, p.offsets, p.lower, p.upper, p.sequence.astype(np.int64), piece, values._P * h,
-        values._P @ c + values._b, leaf_regions=1, max_depth=12)
+        p.A, p.b, p.offsets, p.lower, p.upper, p.sequence.astype(np.int64), piece, values.piece_slopes * h,
+        values.piece_slopes @ c + values.piece_offsets, leaf_regions=1, max_depth=12)
     assert dims.size > 500 and leaf_ptr.size - 1 == dims.size + 1
     own = _own_rows(p)
     domain = _domain_rows(MpcProblem(DrivelineParams(), design_config(horizon=2)), p, own, _neighbours(p, own))

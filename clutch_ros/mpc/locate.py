@@ -360,6 +360,17 @@ class ValueLocator:
     so a lookup needs no normalisation. With ``warm_start`` each sequence first
     tests the region it returned last time (consecutive samples of a launch
     mostly stay in it) and evaluates the pieces only when that test fails.
+
+    Attributes
+    ----------
+    law_gain, law_offset : (nregions, nu, n) and (nregions, nu) arrays
+        Each region's first move ``u_0 = law_gain[r] theta + law_offset[r]`` (Nm).
+    piece_slopes, piece_offsets : (npieces, n) and (npieces,) arrays
+        The distinct value pieces ``piece_slopes[g] theta + piece_offsets[g]``, sequence by sequence.
+    piece_regions : list of tuples
+        Per piece, ``(regions, A, b, starts, single)``: its regions, their halfspaces
+        ``A theta <= b`` but the box faces, stacked (region ``regions[i]`` from row
+        ``starts[i]``), and whether it has a single region.
     """
 
     def __init__(self, partition: Partition, *, warm_start: bool = True) -> None:
@@ -376,8 +387,8 @@ class ValueLocator:
         cost_A = p.cost_linear / h
         cost_b = p.cost_constant - cost_A @ c
         law_K = p.law[:, :, :-1] / h
-        self._law_K = law_K
-        self._law_k = p.law[:, :, -1] - law_K @ c
+        self.law_gain = law_K
+        self.law_offset = p.law[:, :, -1] - law_K @ c
         key = np.round(np.hstack([p.cost_linear, p.cost_constant[:, None]]), 9)
         pieces_A, pieces_b, piece_seq, groups = [], [], [], []
         for s in range(p.modes.shape[0]):
@@ -393,8 +404,8 @@ class ValueLocator:
                 groups.append(self._group(members[inverse == g]))
         order = np.argsort(piece_seq, kind="stable")
         self._At = np.ascontiguousarray(np.array(pieces_A)[order].T)
-        self._b = np.array(pieces_b)[order]
-        self._groups = [groups[k] for k in order.tolist()]
+        self.piece_offsets = np.array(pieces_b)[order]
+        self.piece_regions = [groups[k] for k in order.tolist()]
         seq_sorted = np.array(piece_seq)[order]
         bounds = np.searchsorted(seq_sorted, np.arange(p.modes.shape[0] + 1))
         first_mode = p.modes[:, 0].tolist()
@@ -407,15 +418,15 @@ class ValueLocator:
                 lo, hi = own[0][1], own[-1][2]
                 if any(a[2] != b[1] for a, b in zip(own, own[1:])):
                     raise AssertionError("the pieces of one first mode must be contiguous")
-                self._blocks.append((np.ascontiguousarray(self._At[:, lo:hi]), self._b[lo:hi].copy(),
+                self._blocks.append((np.ascontiguousarray(self._At[:, lo:hi]), self.piece_offsets[lo:hi].copy(),
                                      [(s, a - lo, b - lo, a) for s, a, b in own]))
             else:
                 self._blocks.append((np.zeros((self._At.shape[0], 0)), np.zeros(0), []))
-        self.npieces = len(self._b)
+        self.npieces = len(self.piece_offsets)
         # Where each region's rows sit in its group, for the warm start.
-        self._P = np.ascontiguousarray(self._At.T)
+        self.piece_slopes = np.ascontiguousarray(self._At.T)
         self._where: dict[int, tuple[int, int, int]] = {}
-        for gi, (regions, A, _, starts, _) in enumerate(self._groups):
+        for gi, (regions, A, _, starts, _) in enumerate(self.piece_regions):
             ends = list(starts[1:]) + [A.shape[0]]
             for r, a, e in zip(regions, starts.tolist(), ends):
                 self._where[int(r)] = (gi, int(a), int(e))
@@ -447,7 +458,7 @@ class ValueLocator:
 
     def _in_group(self, g: int, theta: NDArray[np.float64]) -> int:
         """The region of piece ``g`` that contains ``theta``, or -1."""
-        regions, A, b, starts, single = self._groups[g]
+        regions, A, b, starts, single = self.piece_regions[g]
         if single:
             return regions[0] if (A @ theta - b).max() <= _INSIDE_TOL else -1
         inside = np.flatnonzero(np.maximum.reduceat(A @ theta - b, starts) <= _INSIDE_TOL)
@@ -466,9 +477,9 @@ class ValueLocator:
             r, cost = last[s], 0.0
             if r >= 0:
                 gi, a, e = self._where[r]
-                group = self._groups[gi]
+                group = self.piece_regions[gi]
                 if (group[1][a:e] @ theta - group[2][a:e]).max() <= _INSIDE_TOL:
-                    cost = float(self._P[gi] @ theta + self._b[gi])
+                    cost = float(self.piece_slopes[gi] @ theta + self.piece_offsets[gi])
                 else:
                     r = -1
             if r < 0:
@@ -477,7 +488,7 @@ class ValueLocator:
                 block = values[lo:hi]
                 g = int(block.argmax())
                 top = float(block[g])
-                regions, A, b, _, single = self._groups[offset + g]
+                regions, A, b, _, single = self.piece_regions[offset + g]
                 if single:
                     r = regions[0] if (A @ theta - b).max() <= _INSIDE_TOL else -1
                 else:
@@ -505,4 +516,4 @@ class ValueLocator:
         loc = self.locate(theta)
         if loc.region < 0:
             return None, loc
-        return self._law_K[loc.region] @ theta + self._law_k[loc.region], loc
+        return self.law_gain[loc.region] @ theta + self.law_offset[loc.region], loc

@@ -310,11 +310,11 @@ def _build(p: Partition, problem: MpcProblem | None, leaf_regions: int,
     """The float and integer arrays of :class:`TreeLocator` for ``p``, and figures of the tree."""
     values = ValueLocator(p, warm_start=False)
     c, h = p.center, p.halfwidth
-    n, nu, nseq = c.size, values._law_K.shape[1], p.modes.shape[0]
+    n, nu, nseq = c.size, values.law_gain.shape[1], p.modes.shape[0]
     # Each region's halfspaces in the physical parameter (the box rows dropped), from its piece's group.
     rpiece = np.full(p.nregions, -1, np.int64)
     rows: list[NDArray[np.float64]] = [np.zeros((0, n + 1))] * p.nregions
-    for g, (regions, A, b, starts, _) in enumerate(values._groups):
+    for g, (regions, A, b, starts, _) in enumerate(values.piece_regions):
         ends = list(starts[1:].tolist()) + [A.shape[0]]
         for r, a, e in zip(regions, starts.tolist(), ends):
             rpiece[r] = g
@@ -331,7 +331,7 @@ def _build(p: Partition, problem: MpcProblem | None, leaf_regions: int,
     slack = 1e-7 * (1.0 + np.abs(lower) + np.abs(upper))
     lower, upper = lower - slack, upper + slack
     # Pieces in the normalised parameter for the tree: a.theta + b = (a * h).th + (a.c + b).
-    P, Pb = values._P, values._b
+    P, Pb = values.piece_slopes, values.piece_offsets
     root, dims, split, left, right, leaf_ptr, items = build_region_tree(
         p.A, p.b, p.offsets, p.lower, p.upper, p.sequence.astype(np.int64), rpiece, P * h, P @ c + Pb,
         leaf_regions=leaf_regions, max_depth=max_depth)
@@ -353,8 +353,8 @@ def _build(p: Partition, problem: MpcProblem | None, leaf_regions: int,
         span = np.column_stack([np.r_[first, ends[k:k + m - 1]], ends[k:k + m]]) if m else np.zeros((0, 2))
         blocks.append(np.concatenate([[r, m], lower[r], upper[r], np.hstack([rows[r], span]).ravel()]))
         k += m
-    float_parts = [records.ravel(), *blocks, P.ravel(), Pb, values._law_K.ravel(), values._law_k.ravel(), np.zeros(nu),
-                   np.vstack(domain).ravel()]
+    float_parts = [records.ravel(), *blocks, P.ravel(), Pb, values.law_gain.ravel(), values.law_offset.ravel(),
+                   np.zeros(nu), np.vstack(domain).ravel()]
     at = np.concatenate([[0], np.cumsum([part.size for part in float_parts])])
     header = np.zeros(layout.HEADER, np.int64)
     header[[layout.N, layout.NU, layout.NSEQ]] = [n, nu, nseq]
