@@ -227,3 +227,13 @@ def test_bad_estimator_parameters_are_named() -> None:
         EstimatorParams(stick_band=-1.0)
     with pytest.raises(ParameterError, match="nis_window"):
         EstimatorParams(nis_window=0)
+
+
+def test_estimates_do_not_share_the_filter_arrays() -> None:
+    estimator = DrivelineEstimator(sensors=SensorParams())  # ideal sensors: no delay, no forward prediction
+    y = Measurement(0, 200.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    e = estimator.step(y)
+    e.state[:] = np.nan
+    e.covariance[:] = np.nan
+    again = estimator.step(dataclasses.replace(y, stamp_ns=10_000_000), Command(0.0, 0.0))
+    assert np.all(np.isfinite(again.state)) and np.all(np.isfinite(again.covariance))

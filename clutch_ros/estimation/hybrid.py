@@ -537,4 +537,4 @@ class DrivelineEstimator:
         return Estimate(stamp_ns=stamp_ns, engine_speed=float(z[WE]), clutch_speed=float(z[WC]),
                         wheel_speed=float(z[WV]), shaft_torque=float(z[TS]), engine_torque=float(z[TE]),
                         clutch_mu=float(z[TH]) * mu_nom, clutch_mu_std=math.sqrt(max(P[TH, TH], 0.0)) * mu_nom,
-                        mode=mode, state=z, covariance=P, health=health)
+                        mode=mode, state=z.copy(), covariance=P.copy(), health=health)
