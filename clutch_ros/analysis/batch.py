@@ -159,11 +159,15 @@ def simulate_batch(*, controller: str, plants: Sequence[DrivelineParams], refere
         raise ParameterError("plants", "needs at least one launch")
     reference = reference or ReferenceParams()
     controller_params = controller_params or ControllerParams()
-    designs = [design_parameters(p) for p in plants] if designs is None else list(designs)
+    if designs is None:
+        seen: dict[DrivelineParams, DrivelineParams] = {}
+        designs = [seen[p] if p in seen else seen.setdefault(p, design_parameters(p)) for p in plants]
+    else:
+        designs = list(designs)
     if len(designs) != len(plants):
         raise ParameterError("designs", f"has {len(designs)} entries for {len(plants)} plants")
     n = len(plants)
-    driveline = DrivelineBatch(plants)
+    driveline = DrivelineBatch(plants, energy=False)
     design_batch = DesignBatch(designs)
     generator = ReferenceBatch(reference, design_batch, pedal)
     law = make_batch_controller(controller, design_batch, controller_options(controller, controller_params,

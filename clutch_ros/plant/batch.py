@@ -21,10 +21,13 @@ launch with the same parameters and commands agree to rounding.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Sequence
+from types import SimpleNamespace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.linalg import expm, matrix_balance
 
 from clutch_ros.core.params import DrivelineParams
 from clutch_ros.plant.base import SLIP_NEGATIVE, SLIP_POSITIVE, STICK
@@ -45,12 +48,16 @@ from clutch_ros.plant.reduced import (
     W_E,
     W_V,
     ReducedDriveline,
+    reduced_rhs,
+    taylor_order,
+    taylor_terms,
 )
 
 __all__ = ["DrivelineBatch", "BatchSample", "BatchEvent"]
 
 MODES = [(c, e) for e in (RUNNING, STALLED, STOPPED) for c in (SLIP_POSITIVE, SLIP_NEGATIVE, STICK)]
 """Mode index m = clutch + 3 engine."""
+_INITIAL = ("initial_engine_speed", "initial_vehicle_speed")
 GUARDS = 3  # slots: stick margins (+, -) or slip speed; stalled engine speed
 BISECTIONS = 60
 GRID = 16
@@ -100,12 +107,16 @@ class DrivelineBatch:
         Number of launches when ``params`` is a single set.
     substeps : int
         Substeps per sample (as :class:`ReducedDriveline`).
+    energy : bool
+        Keep the energy account (:meth:`energy`); without it a step costs about
+        a quarter less and :meth:`energy` raises.
     """
 
     MAX_EVENTS_PER_SUBSTEP = ReducedDriveline.MAX_EVENTS_PER_SUBSTEP
 
     def __init__(self, params: DrivelineParams | Sequence[DrivelineParams], n: int | None = None, *,
-                 substeps: int = 4) -> None:
+                 substeps: int = 4, energy: bool = True) -> None:
+        self.keeps_energy = energy
         if isinstance(params, DrivelineParams):
             if n is None or n < 1:
                 raise ValueError(f"n must be a positive number of launches, got {n!r}")
@@ -125,9 +136,18 @@ class DrivelineBatch:
                 raise ValueError(f"params[{k}].sample_time {p.sample_time!r} differs from {plist[0].sample_time!r}")
         self.params = plist
         self.n = len(plist)
-        groups: dict[DrivelineParams, int] = {}
-        self.group = np.array([groups.setdefault(p, len(groups)) for p in plist])
-        self.cores = [ReducedDriveline(p, substeps=substeps) for p in groups]
+        # launches that differ only in how they start share their mode maps
+        groups: dict[tuple[object, ...], int] = {}
+        first: list[DrivelineParams] = []
+        self.group = np.empty(len(plist), dtype=np.intp)
+        for k, p in enumerate(plist):
+            key = tuple(v for name, v in p.__dict__.items() if name not in _INITIAL)
+            g = groups.setdefault(key, len(groups))
+            if g == len(first):
+                first.append(p)
+            self.group[k] = g
+        self.first = first
+        """The parameters of each group of launches that share their mode maps."""
         self.substeps = substeps
         self.dt = plist[0].sample_time
         self.h = self.dt / substeps
@@ -137,55 +157,113 @@ class DrivelineBatch:
 
     # -- tables ----------------------------------------------------------------------------
     def _build_tables(self) -> None:
-        G = len(self.cores)
-        self.E = np.zeros((G, len(MODES), NZ, NZ))
-        self.M = np.zeros((G, len(MODES), NZ, NZ))
+        """The mode maps of every group at once, in the arithmetic of :class:`ReducedDriveline`.
+
+        The continuous matrices come from :func:`reduced_rhs` evaluated with
+        arrays of the groups' parameters; each distinct matrix is exponentiated
+        once (running and stalled engines share theirs, and groups that differ
+        in the friction coefficient alone share their stick modes).
+        """
+        first = self.first
+        G = len(first)
+        per_group = lambda of: np.array([of(q) for q in first], dtype=float)  # noqa: E731
+        field = lambda name: per_group(lambda q: getattr(q, name))  # noqa: E731
+        names = ("gear_ratio", "shaft_damping", "driveline_inertia", "locked_inertia", "engine_inertia",
+                 "vehicle_inertia", "shaft_stiffness", "clutch_mu", "clutch_mu_nominal", "engine_tau",
+                 "clutch_actuator_tau")
+        p = SimpleNamespace(**{name: field(name) for name in names})
+        M = np.zeros((G, len(MODES), NZ, NZ))
+        unit = np.eye(NZ)
+        for m, (clutch, engine) in enumerate(MODES):
+            for j in range(NZ):
+                column = reduced_rhs(unit[j, :9], unit[j, 9:], clutch=clutch, engine=engine, p=p)  # type: ignore[arg-type]
+                M[:, m, :9, j] = np.stack([np.broadcast_to(v, (G,)) for v in column], axis=1)
+        flat = M.reshape(G * len(MODES), NZ * NZ)
+        distinct: dict[bytes, int] = {}
+        which = np.array([distinct.setdefault(row.tobytes(), len(distinct)) for row in flat])
+        rows = np.unique(which, return_index=True)[1]  # the first row of each distinct matrix
+        matrices = flat[rows].reshape(-1, NZ, NZ)
+        self.order = _series_order(matrices, rows % len(MODES), self.h)
+        self.M = M
+        self.E = expm(matrices * self.h)[which].reshape(G, len(MODES), NZ, NZ)
+        self.E[:, :, 9:, 9:] = np.eye(4)
+
+        i, b = p.gear_ratio, p.shaft_damping
+        Jt = p.locked_inertia
+        clutch_torque_max = field("clutch_torque_max")
+        tolerance = 1e-10 * (1.0 + clutch_torque_max)
+        near_torque = 1e-6 * (1.0 + clutch_torque_max)
+        near_speed = 1e-6
+        static = per_group(lambda q: q.static_mu) / p.clutch_mu_nominal
+        carried_by = {}
+        for stopped in (False, True):
+            a_t = np.zeros((G, NZ))
+            if stopped:
+                a_t[:, T_S], a_t[:, W_C], a_t[:, W_V] = 1.0 / i, b / i**2, -b / i
+            else:
+                a_t[:, T_E] = a_t[:, FRIC] = p.driveline_inertia / Jt
+                a_t[:, T_S] = i * p.engine_inertia / Jt
+                a_t[:, W_C] = p.engine_inertia * b / Jt
+                a_t[:, W_V] = -i * p.engine_inertia * b / Jt
+            carried_by[stopped] = a_t
         self.guard = np.zeros((G, len(MODES), GUARDS, NZ))
         self.offset = np.ones((G, len(MODES), GUARDS))       # inactive slots stay at +1
         self.near = np.full((G, len(MODES), GUARDS), -np.inf)
         self.carried = np.zeros((G, 2, NZ))                  # stuck torque coefficients, engine free / stopped
-        self.order = max(mode.order for core in self.cores for mode in core.modes.values())
-        for g, core in enumerate(self.cores):
-            for m, (clutch, engine) in enumerate(MODES):
-                mode = core.modes[(clutch, engine)]
-                self.E[g, m] = mode.E
-                self.E[g, m, 9:, 9:] = np.eye(4)
-                self.M[g, m] = mode.M
-                for slot, a in zip((0, 1) if clutch == STICK else (0,), mode.events):
-                    self.guard[g, m, slot] = a
-                    self.offset[g, m, slot] = core.tolerance if clutch == STICK else 0.0
-                    self.near[g, m, slot] = core.near_torque if clutch == STICK else core.near_speed
-                if engine == STALLED:
-                    self.guard[g, m, 2] = mode.events[-1]
-                    self.offset[g, m, 2] = 0.0
-                    self.near[g, m, 2] = core.near_speed
-            for stopped, engine in ((0, RUNNING), (1, STOPPED)):
-                self.carried[g, stopped] = core.modes[(STICK, engine)].events[1] - core.modes[(STICK, engine)].events[0]
-            self.carried[g] *= 0.5
-        per = lambda f: np.array([f(self.cores[g]) for g in self.group], dtype=float)  # noqa: E731
-        p = lambda name: per(lambda c: getattr(c.p, name))  # noqa: E731
-        self.gain = per(lambda c: c._gain)
-        self.static_gain = per(lambda c: c._static_gain)
-        self.tolerance = per(lambda c: c.tolerance)
-        self.load = per(lambda c: c.load)
-        self.engine_friction = p("engine_friction")
-        self.clutch_torque_max, self.clutch_rate_max = p("clutch_torque_max"), p("clutch_rate_max")
-        self.stall_speed, self.idle_speed, self.idle_gain = p("stall_speed"), p("idle_speed"), p("idle_gain")
-        self.engine_torque_min = p("engine_torque_min")
-        self.gear_ratio, self.wheel_radius = p("gear_ratio"), p("wheel_radius")
-        self.shaft_damping, self.shaft_stiffness = p("shaft_damping"), p("shaft_stiffness")
-        self.vehicle_inertia = per(lambda c: c.p.vehicle_inertia)
-        self.initial_engine_speed, self.initial_vehicle_speed = p("initial_engine_speed"), p("initial_vehicle_speed")
-        self.inertia = np.stack([p("engine_inertia"), p("driveline_inertia") / self.gear_ratio**2,
+        for m, (clutch, engine) in enumerate(MODES):
+            stopped = engine == STOPPED
+            if clutch == STICK:
+                a_cap = np.zeros((G, NZ))
+                a_cap[:, CAP] = static
+                a_t = carried_by[stopped]
+                self.guard[:, m, 0], self.guard[:, m, 1] = a_cap - a_t, a_cap + a_t
+                self.offset[:, m, :2] = tolerance[:, None]
+                self.near[:, m, :2] = near_torque[:, None]
+                if engine != STALLED:
+                    self.carried[:, int(stopped)] = self.guard[:, m, 1] - self.guard[:, m, 0]
+            else:
+                sign = 1.0 if clutch == SLIP_POSITIVE else -1.0
+                self.guard[:, m, 0, W_C] = -sign
+                if not stopped:
+                    self.guard[:, m, 0, W_E] = sign
+                self.offset[:, m, 0] = 0.0
+                self.near[:, m, 0] = near_speed
+            if engine == STALLED:
+                self.guard[:, m, 2, W_E] = 1.0
+                self.offset[:, m, 2] = 0.0
+                self.near[:, m, 2] = near_speed
+        self.carried *= 0.5
+
+        launch = lambda values: values[self.group]  # noqa: E731
+        self.gain = launch(p.clutch_mu / p.clutch_mu_nominal)
+        self.static_gain = launch(static)
+        self.tolerance = launch(tolerance)
+        self.load = launch(per_group(lambda q: q.vehicle_mass * q.gravity * math.sin(q.grade) * q.wheel_radius))
+        mine = lambda name: launch(field(name))  # noqa: E731
+        self.engine_friction = mine("engine_friction")
+        self.clutch_torque_max, self.clutch_rate_max = launch(clutch_torque_max), mine("clutch_rate_max")
+        self.stall_speed, self.idle_speed, self.idle_gain = mine("stall_speed"), mine("idle_speed"), mine("idle_gain")
+        self.engine_torque_min = mine("engine_torque_min")
+        self.gear_ratio, self.wheel_radius = launch(i), mine("wheel_radius")
+        self.shaft_damping, self.shaft_stiffness = launch(b), launch(p.shaft_stiffness)
+        self.vehicle_inertia = launch(p.vehicle_inertia)
+        self.initial_engine_speed = np.array([q.initial_engine_speed for q in self.params], dtype=float)
+        self.initial_vehicle_speed = np.array([q.initial_vehicle_speed for q in self.params], dtype=float)
+        self.inertia = np.stack([launch(p.engine_inertia), launch(p.driveline_inertia) / self.gear_ratio**2,
                                  self.vehicle_inertia], axis=1)
+        curves: dict[tuple[object, ...], int] = {}  # launches that share a full-load curve share one interp
+        self._curve = launch(np.array([curves.setdefault((q.engine_curve_speed, q.engine_curve_factor,
+                                                          q.engine_torque_max), len(curves)) for q in first]))
+        self._curves = list(curves)
 
     def _torque_limit(self, engine_speed: NDArray[np.float64]) -> NDArray[np.float64]:
+        if len(self._curves) == 1:
+            speeds, factors, peak = self._curves[0]
+            return peak * np.interp(engine_speed, speeds, factors)
         out = np.empty(self.n)
-        for g, core in enumerate(self.cores):
-            mask = self.group == g
-            p = core.p
-            out[mask] = p.engine_torque_max * np.interp(engine_speed[mask], p.engine_curve_speed,
-                                                        p.engine_curve_factor)
+        for c, (speeds, factors, peak) in enumerate(self._curves):
+            mask = self._curve == c
+            out[mask] = peak * np.interp(engine_speed[mask], speeds, factors)
         return out
 
     # -- state -----------------------------------------------------------------------------
@@ -223,6 +301,13 @@ class DrivelineBatch:
         self.work = np.zeros((self.n, 5))
         self._energy0 = self._stored(z)
         self._near = self._near_boundary(z, np.arange(self.n))
+        self._mode_now = np.full(self.n, -1)
+        self._E_now = np.zeros((self.n, 9, NZ))  # the rows of the states
+        self._guard_now = np.zeros((self.n, GUARDS, NZ))
+        self._offset_now = np.zeros((self.n, GUARDS))
+        self._near_now = np.zeros((self.n, GUARDS))
+        self._carried_now = np.zeros((self.n, NZ))
+        self._slip_gain_now = np.zeros(self.n)
         self._sample = self._make_sample()
         return self._sample
 
@@ -235,6 +320,8 @@ class DrivelineBatch:
 
     def energy(self) -> dict[str, NDArray[np.float64]]:
         """Energy account per launch (J), keys as the fields of :class:`clutch_ros.plant.driveline.EnergyAccount`."""
+        if not self.keeps_energy:
+            raise RuntimeError("this batch was built with energy=False and keeps no energy account")
         kinetic, spring = self._stored(self.z)
         e, c, d, r, f = self.work.T
         dk, ds = kinetic - self._energy0[0], spring - self._energy0[1]
@@ -325,35 +412,59 @@ class DrivelineBatch:
         self._near[idx] = True
         self.events += [BatchEvent(int(n), self.k * self.dt, "stall") for n in idx]
 
-    def _substep(self, t0: float) -> None:
-        z = self.z
+    def _refresh(self) -> None:
+        """Bring the per-launch tables of the current modes up to date (rows whose mode changed)."""
         m = self.clutch + 3 * self.engine
-        located = self._near.copy()
-        everyone = not located.any()
-        regular = self._all if everyone else np.flatnonzero(~located)
-        if regular.size:
-            z0 = z if everyone else z[regular]
-            z1 = _apply(self.E, self.group[regular], m[regular], z0)
-            stuck = self.clutch[regular] == STICK
-            z1[stuck, W_C] = z1[stuck, W_E]
-            guards = self._guards(z1, regular)
-            margin_slot = stuck[:, None] & (np.arange(GUARDS) < 2)[None, :]
-            tripped = np.any(np.where(margin_slot, guards < 0.0, guards <= 0.0), axis=1)
-            near = np.any(guards < self.near[self.group[regular], m[regular]], axis=1)
-            if not tripped.any():
-                self.work[regular] += 0.5 * self.h * (self._powers(z0, regular) + self._powers(z1, regular))
-                z[regular] = z1
-                self._near[regular] = near
-            else:
-                keep = ~tripped
-                ok = regular[keep]
-                self.work[ok] += 0.5 * self.h * (self._powers(z0[keep], ok) + self._powers(z1[keep], ok))
-                z[ok] = z1[keep]
-                self._near[ok] = near[keep]
-                located[regular[tripped]] = True
-        idx = np.flatnonzero(located)
-        if idx.size:
-            self._near[idx] = self._located(idx, t0) > 0
+        changed = np.flatnonzero(m != self._mode_now)
+        if changed.size:
+            g, mc = self.group[changed], m[changed]
+            self._E_now[changed] = self.E[g, mc, :9]
+            self._guard_now[changed] = self.guard[g, mc]
+            self._offset_now[changed] = self.offset[g, mc]
+            self._near_now[changed] = self.near[g, mc]
+            self._carried_now[changed] = self.carried[g, (self.engine[changed] == STOPPED).astype(int)]
+            clutch = self.clutch[changed]
+            self._slip_gain_now[changed] = np.where(clutch == SLIP_POSITIVE, 1.0, -1.0) * self.gain[changed]
+            self._mode_now[changed] = mc
+
+    def _powers_now(self, z: NDArray[np.float64], stuck: NDArray[np.bool_]) -> NDArray[np.float64]:
+        """:meth:`_powers` of every launch in its current mode, from the per-launch tables."""
+        w_e = z[:, W_E]
+        twist_rate = z[:, W_C] / self.gear_ratio - z[:, W_V]
+        clutch_torque = np.where(stuck, (self._carried_now * z).sum(axis=1), self._slip_gain_now * z[:, CAP])
+        return np.stack([z[:, T_E] * w_e, clutch_torque * (w_e - z[:, W_C]), self.shaft_damping * twist_rate**2,
+                         self.load * z[:, W_V], -z[:, FRIC] * w_e], axis=1)
+
+    def _substep(self, t0: float) -> None:
+        # Every launch takes its mode's exact map; the launches near a guard, or whose end state trips
+        # one, are redone by _located from the state they started in.
+        z = self.z
+        self._refresh()
+        located = self._near
+        z1 = z.copy()  # the inputs (rows 9..12) hold over the substep
+        z1[:, :9] = np.matmul(self._E_now, z[:, :, None])[:, :, 0]
+        stuck = self.clutch == STICK
+        z1[:, W_C] = np.where(stuck, z1[:, W_E], z1[:, W_C])
+        guards = np.matmul(self._guard_now, z1[:, :, None])[:, :, 0] + self._offset_now
+        margin_slot = stuck[:, None] & (np.arange(GUARDS) < 2)[None, :]
+        tripped = np.any(np.where(margin_slot, guards < 0.0, guards <= 0.0), axis=1)
+        near = np.any(guards < self._near_now, axis=1)
+        if self.keeps_energy:
+            work = 0.5 * self.h * (self._powers_now(z, stuck) + self._powers_now(z1, stuck))
+        redo = located | tripped
+        if not redo.any():
+            if self.keeps_energy:
+                self.work += work
+            self.z = z1
+            self._near = near
+            return
+        accept = ~redo
+        if self.keeps_energy:
+            np.add(self.work, work, out=self.work, where=accept[:, None])
+        np.copyto(z, z1, where=accept[:, None])
+        self._near = np.where(accept, near, located)
+        idx = np.flatnonzero(redo)
+        self._near[idx] = self._located(idx, t0) > 0
 
     def _located(self, idx: NDArray[np.intp], t0: float) -> NDArray[np.int64]:
         """Advance launches ``idx`` one substep on the Taylor series, switching at located guards."""
@@ -382,8 +493,9 @@ class DrivelineBatch:
             hit = first <= span
             step = np.where(hit, first, span)
             z_end = np.einsum("nk,nkj->nj", step[:, None] ** powers[None, :], P)
-            self.work[launches] += 0.5 * step[:, None] * (self._powers(z[active], launches)
-                                                          + self._powers(z_end, launches))
+            if self.keeps_energy:
+                self.work[launches] += 0.5 * step[:, None] * (self._powers(z[active], launches)
+                                                              + self._powers(z_end, launches))
             z[active] = z_end
             remaining[active] -= step
             done = ~hit | (remaining[active] <= 0.0)
@@ -435,6 +547,25 @@ class DrivelineBatch:
         for n, t, kind in zip(launches, times, kinds):
             self.events.append(BatchEvent(int(n), float(t), str(kind)))
         return z
+
+
+def _series_order(matrices: NDArray[np.float64], mode: NDArray[np.intp], h: float) -> int:
+    """The largest Taylor order (:func:`clutch_ros.plant.reduced.taylor_order`) the distinct ``matrices`` need.
+
+    Each matrix's own order when there are few of them, as the scalar plant has
+    it. With many, each mode's matrices are balanced by the scaling of its first
+    one: the order of that one is then exactly its own, and the others' is the
+    truncation bound of the series in that same scaling.
+    """
+    if len(matrices) <= 256:
+        return max(taylor_order(a, h) for a in matrices)
+    x = 0.0
+    for m in np.unique(mode):
+        rows = np.flatnonzero(mode == m)
+        scale = matrix_balance(matrices[rows[0]], permute=False, separate=True)[1][0]
+        scaled = matrices[rows] * scale[None, None, :] / scale[None, :, None]
+        x = max(x, float(np.max(np.linalg.norm(scaled, 2, axis=(1, 2)))) * h)
+    return taylor_terms(x)
 
 
 def _apply(table: NDArray[np.float64], group: NDArray[np.intp], mode: NDArray[np.intp],

@@ -47,7 +47,8 @@ from clutch_ros.plant.base import (
 
 __all__ = [
     "STATE_NAMES", "INPUT_NAMES", "RUNNING", "STALLED", "STOPPED",
-    "reduced_mechanics", "stuck_clutch_torque", "reduced_rhs", "ReducedDriveline",
+    "reduced_mechanics", "stuck_clutch_torque", "reduced_rhs", "taylor_order", "taylor_terms",
+    "ReducedDriveline",
 ]
 
 Vector = Sequence[float] | NDArray[np.float64]
@@ -171,10 +172,14 @@ def _continuous_matrix(p: DrivelineParams, clutch: int, engine: int) -> NDArray[
     return M
 
 
-def _taylor_order(M: NDArray[np.float64], h: float) -> int:
+def taylor_order(M: NDArray[np.float64], h: float) -> int:
     """Terms needed for the Taylor series of ``exp(M t) z``, ``t <= h``, to reach 1e-17."""
     B = matrix_balance(M, permute=False)[0]
-    x = float(np.linalg.norm(B, 2)) * h
+    return taylor_terms(float(np.linalg.norm(B, 2)) * h)
+
+
+def taylor_terms(x: float) -> int:
+    """Terms of the exponential series for a (balanced) matrix norm times step of ``x``: see :func:`taylor_order`."""
     term, k = 1.0, 0
     while term > 1e-17 or k < 8:
         k += 1
@@ -190,7 +195,7 @@ class _Mode:
     def __init__(self, p: DrivelineParams, clutch: int, engine: int, h: float, load: float) -> None:
         self.clutch, self.engine = clutch, engine
         self.M = _continuous_matrix(p, clutch, engine)
-        self.order = _taylor_order(self.M, h)
+        self.order = taylor_order(self.M, h)
         E = self.E = expm(self.M * h)
         friction = -p.engine_friction if engine != RUNNING else 0.0
         cols = (W_E, W_C, W_V, T_S, T_E, CAP, DEM, U_E, RATE)
