@@ -11,6 +11,7 @@ import pytest
 from clutch_ros.analysis.batch import RECORDED, batch_metrics, simulate_batch
 from clutch_ros.analysis.metrics import EXTRA_KEYS, METRIC_KEYS, launch_metrics
 from clutch_ros.analysis.sim import design_parameters, simulate
+from clutch_ros.control.base import UnknownStrategyError
 from clutch_ros.control.batch import DesignBatch, ReferenceBatch, SupervisorBatch, make_batch_controller
 from clutch_ros.control.reference import ReferenceParams
 from clutch_ros.control.supervisor import ControllerParams, controller_options
@@ -149,7 +150,55 @@ def test_bad_input_is_refused() -> None:
         simulate_batch(controller="pwlq", plants=[P(plant_model="extended")])
     with pytest.raises(ParameterError, match="empc"):
         simulate_batch(controller="empc", plants=[P()])
+    with pytest.raises(UnknownStrategyError):
+        simulate_batch(controller="lqr", plants=[P()])
     with pytest.raises(ParameterError, match="pedal"):
         simulate_batch(controller="pi", plants=[P(), P()], pedal=[0.5, 1.5])
     with pytest.raises(ParameterError, match="designs"):
         simulate_batch(controller="pi", plants=[P(), P()], designs=[P()])
+
+
+def test_plant_tables_are_those_of_the_scalar_plant() -> None:
+    from clutch_ros.plant.batch import MODES, DrivelineBatch
+    from clutch_ros.plant.reduced import ReducedDriveline
+
+    plist = [P(), P(clutch_mu=0.17, static_friction_ratio=1.1), P(vehicle_mass=1500.0, grade=0.05),
+             P(initial_engine_speed=90.0), P(clutch_mu=0.4, clutch_torque_max=300.0)]
+    batch = DrivelineBatch(plist)
+    assert batch.group.tolist() == [0, 1, 2, 0, 3]  # a different start shares the maps
+    for g, params in enumerate(batch.first):
+        scalar = ReducedDriveline(params)
+        for m, key in enumerate(MODES):
+            mode = scalar.modes[key]
+            E = mode.E.copy()
+            E[9:, 9:] = np.eye(4)
+            np.testing.assert_array_equal(batch.E[batch.table[g, m]], E)
+            np.testing.assert_array_equal(batch.M[batch.table[g, m]], mode.M)
+            for slot, a in zip((0, 1) if key[0] == 2 else (0,), mode.events):
+                np.testing.assert_array_equal(batch.guard[g, m, slot], a)
+        launches = batch.group == g
+        assert set(batch.gain[launches]) == {scalar._gain} and set(batch.load[launches]) == {scalar.load}
+        assert set(batch.tolerance[launches]) == {scalar.tolerance}
+    assert batch.order == max(mode.order for p in batch.first for mode in ReducedDriveline(p).modes.values())
+
+
+def test_plant_without_energy_account_steps_the_same() -> None:
+    from clutch_ros.core.signals import Command
+    from clutch_ros.plant.batch import DrivelineBatch
+    from clutch_ros.plant.driveline import Driveline
+
+    plist = [P(), P(clutch_mu=0.15), P(initial_engine_speed=900 * RPM)]
+    kept, skipped = DrivelineBatch(plist), DrivelineBatch(plist, energy=False)
+    kept.reset(), skipped.reset()
+    for k in range(200):
+        a, b = kept.step(60.0 + k, 40.0), skipped.step(60.0 + k, 40.0)
+        np.testing.assert_array_equal(a.engine_speed, b.engine_speed)
+        np.testing.assert_array_equal(a.shaft_torque, b.shaft_torque)
+    scalar = [Driveline(p) for p in plist]
+    for plant in scalar:
+        plant.reset()
+        for k in range(200):
+            plant.step(Command(clutch_torque=60.0 + k, engine_torque=40.0))
+    np.testing.assert_allclose(kept.energy()["residual"], [plant.energy().residual for plant in scalar], atol=1e-9)
+    with pytest.raises(RuntimeError, match="energy"):
+        skipped.energy()

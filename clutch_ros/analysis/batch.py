@@ -32,7 +32,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from clutch_ros import __version__
 from clutch_ros.analysis.metrics import EXTRA_KEYS, METRIC_KEYS
-from clutch_ros.analysis.sim import design_parameters
+from clutch_ros.analysis.sim import PLANT_ONLY_FIELDS, design_parameters
 from clutch_ros.control.batch import DesignBatch, ReferenceBatch, SupervisorBatch, make_batch_controller
 from clutch_ros.control.reference import ReferenceParams
 from clutch_ros.control.supervisor import ControllerParams, controller_options
@@ -159,11 +159,7 @@ def simulate_batch(*, controller: str, plants: Sequence[DrivelineParams], refere
         raise ParameterError("plants", "needs at least one launch")
     reference = reference or ReferenceParams()
     controller_params = controller_params or ControllerParams()
-    if designs is None:
-        seen: dict[DrivelineParams, DrivelineParams] = {}
-        designs = [seen[p] if p in seen else seen.setdefault(p, design_parameters(p)) for p in plants]
-    else:
-        designs = list(designs)
+    designs = _designs(plants) if designs is None else list(designs)
     if len(designs) != len(plants):
         raise ParameterError("designs", f"has {len(designs)} entries for {len(plants)} plants")
     n = len(plants)
@@ -214,6 +210,19 @@ def simulate_batch(*, controller: str, plants: Sequence[DrivelineParams], refere
     pedals = None if pedal is None else generator.pedal
     return BatchTrace(time=stamps * 1e-9, columns=columns, controller=controller, plants=plants, designs=designs,
                       pedal=pedals, metadata=metadata, lock_band=controller_params.lock_band)
+
+
+def _designs(plants: list[DrivelineParams]) -> list[DrivelineParams]:
+    """:func:`design_parameters` of each plant, built once per distinct design (one object each)."""
+    built: dict[tuple[Any, ...], DrivelineParams] = {}
+    designs = []
+    for plant in plants:
+        key = tuple(v for name, v in plant.__dict__.items() if name not in PLANT_ONLY_FIELDS)
+        design = built.get(key)
+        if design is None:
+            design = built[key] = design_parameters(plant)
+        designs.append(design)
+    return designs
 
 
 @functools.lru_cache(maxsize=8)

@@ -32,7 +32,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from clutch_ros.control.base import make_controller
+from clutch_ros.control.base import STRATEGIES, UnknownStrategyError
 from clutch_ros.control.pi import PiController
 from clutch_ros.control.pwlq import IntegralPwlqController, PwlqController
 from clutch_ros.control.reference import ReferenceGenerator, ReferenceParams, launch_speed, pedal_target_torque
@@ -89,7 +89,13 @@ class DesignBatch:
             if not isinstance(d, DrivelineParams):
                 raise TypeError(f"designs[{k}] must be DrivelineParams, got {type(d).__name__}")
         index: dict[DrivelineParams, int] = {}
-        self.group = np.array([index.setdefault(d, len(index)) for d in designs], dtype=np.intp)
+        by_object: dict[int, int] = {}  # the same object again is not hashed again
+        self.group = np.empty(len(designs), dtype=np.intp)
+        for k, d in enumerate(designs):
+            g = by_object.get(id(d))
+            if g is None:
+                g = by_object[id(d)] = index.setdefault(d, len(index))
+            self.group[k] = g
         self.unique = list(index)
         self.n = len(designs)
         if len({d.sample_time for d in self.unique}) != 1:
@@ -436,7 +442,8 @@ def make_batch_controller(name: str, designs: DesignBatch,
     try:
         cls = BATCH_STRATEGIES[name]
     except KeyError:
-        make_controller(name, designs.unique[0], options)  # an unknown name raises UnknownStrategyError
+        if name not in STRATEGIES:
+            raise UnknownStrategyError(name) from None
         raise ParameterError("controller", f"strategy {name!r} has no batched controller; batched are "
                                            f"{', '.join(BATCH_STRATEGIES)}") from None
     return cls(designs, options)  # type: ignore[no-any-return]

@@ -172,21 +172,28 @@ class DrivelineBatch:
                  "vehicle_inertia", "shaft_stiffness", "clutch_mu", "clutch_mu_nominal", "engine_tau",
                  "clutch_actuator_tau")
         p = SimpleNamespace(**{name: field(name) for name in names})
-        M = np.zeros((G, len(MODES), NZ, NZ))
         unit = np.eye(NZ)
+        distinct: dict[bytes, int] = {}
+        matrices: list[NDArray[np.float64]] = []
+        first_mode: list[int] = []
+        self.table = np.empty((G, len(MODES)), dtype=np.intp)
+        """Index into :attr:`M` and :attr:`E` of each group's matrix in each mode."""
         for m, (clutch, engine) in enumerate(MODES):
+            M = np.zeros((G, NZ, NZ))
             for j in range(NZ):
                 column = reduced_rhs(unit[j, :9], unit[j, 9:], clutch=clutch, engine=engine, p=p)  # type: ignore[arg-type]
-                M[:, m, :9, j] = np.stack([np.broadcast_to(v, (G,)) for v in column], axis=1)
-        flat = M.reshape(G * len(MODES), NZ * NZ)
-        distinct: dict[bytes, int] = {}
-        which = np.array([distinct.setdefault(row.tobytes(), len(distinct)) for row in flat])
-        rows = np.unique(which, return_index=True)[1]  # the first row of each distinct matrix
-        matrices = flat[rows].reshape(-1, NZ, NZ)
-        self.order = _series_order(matrices, rows % len(MODES), self.h)
-        self.M = M
-        self.E = expm(matrices * self.h)[which].reshape(G, len(MODES), NZ, NZ)
-        self.E[:, :, 9:, 9:] = np.eye(4)
+                M[:, :9, j] = np.stack([np.broadcast_to(v, (G,)) for v in column], axis=1)
+            for g, matrix in enumerate(M):
+                k = distinct.setdefault(matrix.tobytes(), len(matrices))
+                if k == len(matrices):
+                    matrices.append(matrix)
+                    first_mode.append(m)
+                self.table[g, m] = k
+        stacked = np.array(matrices)
+        self.order = _series_order(stacked, np.array(first_mode), self.h)
+        self.M = stacked
+        self.E = expm(stacked * self.h)
+        self.E[:, 9:, 9:] = np.eye(4)
 
         i, b = p.gear_ratio, p.shaft_damping
         Jt = p.locked_inertia
@@ -418,7 +425,7 @@ class DrivelineBatch:
         changed = np.flatnonzero(m != self._mode_now)
         if changed.size:
             g, mc = self.group[changed], m[changed]
-            self._E_now[changed] = self.E[g, mc, :9]
+            self._E_now[changed] = self.E[self.table[g, mc], :9]
             self._guard_now[changed] = self.guard[g, mc]
             self._offset_now[changed] = self.offset[g, mc]
             self._near_now[changed] = self.near[g, mc]
@@ -478,7 +485,7 @@ class DrivelineBatch:
             launches = idx[active]
             m = self.clutch[launches] + 3 * self.engine[launches]
             g = self.group[launches]
-            M = self.M[g, m]
+            M = self.M[self.table[g, m]]
             P = np.empty((active.size, K + 1, NZ))
             P[:, 0] = z[active]
             for k in range(1, K + 1):
