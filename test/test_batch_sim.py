@@ -172,6 +172,7 @@ def test_plant_tables_are_those_of_the_scalar_plant() -> None:
             mode = scalar.modes[key]
             E = mode.E.copy()
             E[9:, 9:] = np.eye(4)
+            batch._exponentiate(np.array([batch.table[g, m]]))
             np.testing.assert_array_equal(batch.E[batch.table[g, m]], E)
             np.testing.assert_array_equal(batch.M[batch.table[g, m]], mode.M)
             for slot, a in zip((0, 1) if key[0] == 2 else (0,), mode.events):

@@ -161,8 +161,9 @@ class DrivelineBatch:
 
         The continuous matrices come from :func:`reduced_rhs` evaluated with
         arrays of the groups' parameters; each distinct matrix is exponentiated
-        once (running and stalled engines share theirs, and groups that differ
-        in the friction coefficient alone share their stick modes).
+        once, when a launch first enters its mode (running and stalled engines
+        share theirs, and groups that differ in the friction coefficient alone
+        share their stick modes).
         """
         first = self.first
         G = len(first)
@@ -192,8 +193,8 @@ class DrivelineBatch:
         stacked = np.array(matrices)
         self.order = _series_order(stacked, np.array(first_mode), self.h)
         self.M = stacked
-        self.E = expm(stacked * self.h)
-        self.E[:, 9:, 9:] = np.eye(4)
+        self.E = np.zeros_like(stacked)  # a map is exponentiated when a launch first enters its mode
+        self._mapped = np.zeros(len(stacked), dtype=bool)
 
         i, b = p.gear_ratio, p.shaft_damping
         Jt = p.locked_inertia
@@ -425,7 +426,9 @@ class DrivelineBatch:
         changed = np.flatnonzero(m != self._mode_now)
         if changed.size:
             g, mc = self.group[changed], m[changed]
-            self._E_now[changed] = self.E[self.table[g, mc], :9]
+            maps = self.table[g, mc]
+            self._exponentiate(maps)
+            self._E_now[changed] = self.E[maps, :9]
             self._guard_now[changed] = self.guard[g, mc]
             self._offset_now[changed] = self.offset[g, mc]
             self._near_now[changed] = self.near[g, mc]
@@ -433,6 +436,15 @@ class DrivelineBatch:
             clutch = self.clutch[changed]
             self._slip_gain_now[changed] = np.where(clutch == SLIP_POSITIVE, 1.0, -1.0) * self.gain[changed]
             self._mode_now[changed] = mc
+
+    def _exponentiate(self, maps: NDArray[np.intp]) -> None:
+        """The exact substep maps ``expm(M h)`` of the matrices ``maps`` that have none yet."""
+        missing = np.unique(maps[~self._mapped[maps]])
+        if missing.size:
+            E = expm(self.M[missing] * self.h)
+            E[:, 9:, 9:] = np.eye(4)
+            self.E[missing] = E
+            self._mapped[missing] = True
 
     def _powers_now(self, z: NDArray[np.float64], stuck: NDArray[np.bool_]) -> NDArray[np.float64]:
         """:meth:`_powers` of every launch in its current mode, from the per-launch tables."""
@@ -621,8 +633,10 @@ def _first_crossings(c: NDArray[np.float64], duration: NDArray[np.float64]) -> N
     hi = ts[rows, j]
     lo = np.where(j > 0, ts[rows, np.maximum(j - 1, 0)], 0.0)
     cr = cs[rows]
-    for _ in range(BISECTIONS):
+    for k in range(BISECTIONS):
         mid = 0.5 * (lo + hi)
+        if k % 4 == 0 and np.all((mid == lo) | (mid == hi)):
+            break  # every bracket is two adjacent floats: the remaining halvings change nothing
         positive = _polyval(cr, mid[:, None])[:, 0] > 0.0
         lo = np.where(positive, mid, lo)
         hi = np.where(positive, hi, mid)
