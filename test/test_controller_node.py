@@ -101,17 +101,18 @@ class StackProbe:
 
 
 @pytest.mark.slow
-def test_live_switch_is_bumpless_logged_and_every_state_answered_once(nodes, ros_peer):
-    from clutch_ros.ros.spinner import Spinner
+def test_live_switch_is_bumpless_logged_and_every_state_answered_once(nodes, ros_peer, request):
+    from clutch_ros.ros.runner import make_executor
 
     probe = StackProbe(ros_peer, switch_at_ns=600_000_000, strategy="pwlq")
-    # Each wait of the probe takes every message that is ready, as the nodes' do.
-    spinner = Spinner(ros_peer.node, ros_peer.executor)
+    # The probe is served as the controller is (its callbacks take no message info: EventsExecutor).
+    executor = make_executor(ros_peer.node)
+    request.addfinalizer(executor.shutdown)  # before ros_peer's teardown destroys the node
 
     def spin_until(predicate, timeout: float) -> bool:  # type: ignore[no-untyped-def]
         end = time.monotonic() + timeout
         while time.monotonic() < end and not predicate():
-            spinner.spin_once(timeout_sec=0.01)
+            executor.spin_once(timeout_sec=0.01)
         return bool(predicate())
 
     nodes.start("reference", name="reference")
@@ -125,7 +126,7 @@ def test_live_switch_is_bumpless_logged_and_every_state_answered_once(nodes, ros
     assert spin_until(lambda: not plant.alive(), timeout=90.0), plant.output()
     end = time.monotonic() + 0.5
     while time.monotonic() < end:
-        spinner.spin_once(timeout_sec=0.01)
+        executor.spin_once(timeout_sec=0.01)
     assert plant.wait(5) == 0, plant.output()
     heard = (f"{len(probe.states)} states and {len(probe.commands)} commands heard, last command "
              f"{probe.commands[-1][0] if probe.commands else None}")
@@ -227,3 +228,16 @@ def test_a_misspelt_override_is_warned_of_at_start_up_naming_the_nearest_paramet
     warnings = [line for line in out.splitlines() if "WARN" in line]
     assert len(warnings) == 1, out  # /** keys other nodes read are not warned of
     assert "'lock_bandd'" in warnings[0] and "'controller'" in warnings[0] and "did you mean 'lock_band'" in warnings[0]
+
+
+def test_a_misspelt_command_line_override_is_warned_of_naming_the_nearest_parameter(nodes):
+    from conftest import wait_until
+
+    proc = nodes.start("controller", "--ros-args", "-p", "strategy:=pi", "-p", "lock_bandd:=0.4",
+                       name="controller-misspelt-arg")
+    assert wait_until(lambda: "strategy 'pi'" in proc.output() or not proc.alive(), timeout=30.0), proc.output()
+    out = proc.output()
+    assert proc.alive(), out
+    warnings = [line for line in out.splitlines() if "WARN" in line]
+    assert len(warnings) == 1, out
+    assert "'lock_bandd'" in warnings[0] and "did you mean 'lock_band'" in warnings[0]

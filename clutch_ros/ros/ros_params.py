@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable, Collection
+import sys
+from collections.abc import Callable, Collection, Sequence
 from typing import Any, TypeVar
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
@@ -25,6 +26,7 @@ from clutch_ros.analysis.configuration import (
     all_parameter_names,
     nearest_name,
     node_parameter_names,
+    unknown_parameters,
 )
 from clutch_ros.core.params import ParameterError, ParamsBase
 
@@ -129,24 +131,51 @@ def _not_declared(node: Node, name: str) -> str:
     return f"parameter '{name}' given to node '{node.get_name()}' is not a parameter of any clutch_ros node{hint}"
 
 
-def check_parameter_names(node: Node) -> list[str]:
+def _ros_arguments(argv: Sequence[str]) -> tuple[list[str], list[str]]:
+    """The ``-p NAME:=VALUE`` names and ``--params-file`` paths of the ``--ros-args`` blocks of ``argv``."""
+    names: list[str] = []
+    files: list[str] = []
+    inside = False
+    words = iter(argv)
+    for word in words:
+        if word == "--ros-args":
+            inside = True
+        elif word == "--":
+            inside = False
+        elif inside and word in ("-p", "--param"):
+            names.append(next(words, "").partition(":=")[0])
+        elif inside and word == "--params-file":
+            files.append(next(words, ""))
+    return [name for name in names if name], [path for path in files if path]
+
+
+def check_parameter_names(node: Node, argv: Sequence[str] | None = None) -> list[str]:
     """Warn of misspelt overrides now and refuse undeclared names later, each with a reason naming it.
 
-    Call once the node has declared its parameters. rclpy hands a node the
-    overrides of its own section and of ``/**`` from every ``--params-file``
-    and ``-p`` (``Node._parameter_overrides``) and ignores those never
-    declared. An override another node declares is taken as meant for that
-    node (a ``/**`` section configures them all); any other is warned of,
-    with the nearest known name. A node built with
-    ``allow_undeclared_parameters=True`` hands a run-time change of an
-    undeclared name to the callback added here, which refuses it with the
-    reason above (rclpy's own refusal does not name the parameter). Returns
-    the names warned of.
+    Call once the node has declared its parameters. The overrides are read
+    from the process's ROS arguments (``argv``, default ``sys.argv``): every
+    ``-p NAME:=VALUE`` and, in every ``--params-file``, the keys of this
+    node's section and of ``/**``
+    (:func:`~clutch_ros.analysis.configuration.unknown_parameters`). A name
+    this node does not declare is warned of with the nodes that declare it,
+    or the nearest known name; under ``/**`` only a name no node declares. A
+    node built with ``allow_undeclared_parameters=True`` hands a run-time
+    change of an undeclared name to the callback added here, which refuses it
+    with the reason above (rclpy's own refusal does not name the parameter).
+    Returns the names warned of.
     """
-    known = all_parameter_names()
-    unknown = sorted(name for name in getattr(node, "_parameter_overrides", {})
-                     if not node.has_parameter(name) and name not in known and not name.startswith("qos_overrides."))
-    for name in unknown:
+    names, files = _ros_arguments(sys.argv if argv is None else argv)
+    own = {node.get_name(), "/" + node.get_name(), node.get_fully_qualified_name()}
+    unknown = {name for name in names if not node.has_parameter(name) and not name.startswith("qos_overrides.")
+               and name not in all_parameter_names()}
+    for path in files:
+        try:
+            problems = unknown_parameters(path)
+        except ParameterError:
+            continue  # rclpy itself refuses a missing or broken file
+        unknown.update(problem.name for problem in problems
+                       if problem.name and (problem.section in own or problem.section.lstrip("/") == "**"))
+    for name in sorted(unknown):
         node.get_logger().warning(f"{_not_declared(node, name)}; ignored")
 
     def refuse_undeclared(parameters: list[Parameter]) -> SetParametersResult:
@@ -156,4 +185,4 @@ def check_parameter_names(node: Node) -> list[str]:
         return SetParametersResult(successful=True)
 
     node.add_on_set_parameters_callback(refuse_undeclared)
-    return unknown
+    return sorted(unknown)
