@@ -153,30 +153,27 @@ class Stack:
 
 
 def wait_for_graph(env: dict[str, str], expected: Sequence[str], stack: Stack, timeout: float) -> None:
-    """Wait until every expected node has joined the ROS graph (checked from a private context)."""
-    os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION")})
-    import rclpy
-    from rclpy.context import Context
+    """Wait until every expected node has joined the ROS graph, as seen by a probe process given ``env``.
 
-    context = Context()
-    rclpy.init(context=context, args=[])
+    The probe (:mod:`clutch_ros.ros.graph_wait`) gets the nodes' environment
+    explicitly, so this process's own stays as it was.
+    """
+    probe = subprocess.Popen([sys.executable, "-m", "clutch_ros.ros.graph_wait", "--timeout", str(timeout),
+                              *expected], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                             start_new_session=True)
     try:
-        node = rclpy.create_node("clutch_ros_launcher", context=context)
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            names = set(node.get_node_names())
-            if set(expected) <= names:
-                time.sleep(0.3)
-                return
+        while probe.poll() is None:
             failed = stack.failed()
             if failed:
                 raise LaunchError(_failure_text(stack, failed))
             time.sleep(0.05)
-        missing = sorted(set(expected) - set(node.get_node_names()))
-        raise LaunchError(f"node(s) {', '.join(missing)} did not join the ROS graph within {timeout:.0f} s")
     finally:
-        node.destroy_node()
-        rclpy.shutdown(context=context)
+        if probe.poll() is None:
+            probe.kill()
+        _, err = probe.communicate()
+    if probe.returncode != 0:
+        raise LaunchError(err.decode(errors="replace").strip() or f"graph probe exited with code {probe.returncode}")
+    time.sleep(0.3)
 
 
 def wait_for_log(stack: Stack, name: str, text: str, timeout: float) -> None:
