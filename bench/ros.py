@@ -18,11 +18,23 @@ resident memory growth of each node between the end of the warm-up and the end.
 A sleeper thread on each CPU logs the stalls of the machine itself, and each
 fail-safe event in the measured window is reported with the longest such stall
 that led up to it.
+
+Waiters, side by side in the same run (``--waiter-reps``, 0 skips it): the same
+lock-step launch and a shorter real-time run with every node served by
+clutch_ros's Spinner (``spinner``), by rclpy's SingleThreadedExecutor
+(``single``), or by rclpy's EventsExecutor (``events``), and with each node
+served as it is by default (``default``, runner.make_executor), repeated in
+turn; medians over the repetitions, and ratios against Spinner. EventsExecutor
+(rclpy 7.1.5) raises SystemError on a subscription whose callback takes the
+message info, which the plant (its round trip) and the recorder (its
+timestamps) need: in ``events`` those two stay on Spinner and only the
+controller and the reference use it.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import platform
@@ -41,6 +53,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "bench" / "results" / "ros.json"
+WAITERS = ("spinner", "single", "events", "default")
+EVENTS_UNSUPPORTED = ("plant", "recorder")
+"""The nodes with callbacks that take the message info, which EventsExecutor cannot deliver."""
 
 
 def environment() -> dict[str, str]:
@@ -54,12 +69,19 @@ def environment() -> dict[str, str]:
 
 
 class Procs:
-    def __init__(self, env: dict[str, str], log_dir: Path) -> None:
-        self.env, self.log_dir = env, log_dir
+    """The node processes of one run; with ``waiter``, each node waits on that waiter (see :func:`node_main`)."""
+
+    def __init__(self, env: dict[str, str], log_dir: Path, waiter: str | None = None) -> None:
+        self.env, self.log_dir, self.waiter = env, log_dir, waiter
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
 
     def start(self, name: str, *args: str, module: bool = True) -> subprocess.Popen[bytes]:
-        cmd = [sys.executable, "-m", "clutch_ros", *args] if module else [sys.executable, *args]
+        if not module:
+            cmd = [sys.executable, *args]
+        elif self.waiter is None:
+            cmd = [sys.executable, "-m", "clutch_ros", *args]
+        else:
+            cmd = [sys.executable, str(Path(__file__).resolve()), "--run-node", self.waiter, *args]
         with open(self.log_dir / f"{name}.log", "wb") as log:
             self.procs[name] = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=self.env,
                                                 start_new_session=True, cwd=ROOT)
@@ -95,10 +117,10 @@ def wait_for_nodes(node, names: set[str], timeout: float = 60.0) -> None:  # typ
     raise RuntimeError(f"nodes {sorted(names - set(node.get_node_names()))} did not start")
 
 
-def lockstep_run(env: dict[str, str], controller: str, duration: float) -> float:
+def lockstep_run(env: dict[str, str], controller: str, duration: float, waiter: str | None = None) -> float:
     """Real-time factor of one lock-step launch through the four processes."""
     log_dir = Path(tempfile.mkdtemp(prefix="clutch_ros_bench_"))
-    procs = Procs(env, log_dir)
+    procs = Procs(env, log_dir, waiter)
     try:
         procs.start("recorder", "recorder", "--ros-args", "-p", f"bag:={log_dir / 'bag'}")
         procs.start("reference", "reference")
@@ -113,6 +135,30 @@ def lockstep_run(env: dict[str, str], controller: str, duration: float) -> float
         return duration / float(match.group(1))
     finally:
         procs.stop_all()
+
+
+def node_main(waiter: str, args: list[str]) -> int:
+    """Run ``clutch_ros ARGS...`` with the node served by ``waiter`` (one of :data:`WAITERS`)."""
+    from clutch_ros import cli
+    from clutch_ros.ros import runner
+
+    if waiter not in WAITERS:
+        raise SystemExit(f"unknown waiter {waiter!r}; choose from {', '.join(WAITERS)}")
+    default = runner.make_executor
+
+    def make_executor(node, *, message_info: bool = False, high_rate: bool = False):  # type: ignore[no-untyped-def]
+        from rclpy.executors import SingleThreadedExecutor
+
+        from clutch_ros.ros.spinner import Spinner
+
+        if waiter == "default" or (waiter == "events" and not message_info):
+            return default(node, message_info=message_info, high_rate=high_rate)
+        executor = SingleThreadedExecutor(context=node.context)
+        executor.add_node(node)
+        return executor if waiter == "single" else Spinner(node, executor)
+
+    runner.make_executor = make_executor
+    return cli.main(args)
 
 
 def echo_main() -> int:
@@ -147,7 +193,7 @@ def percentiles(values: list[float] | np.ndarray) -> dict[str, float]:
 
 
 class StallMonitor:
-    """A separate process with one sleeper thread pinned to each CPU, logging every wake-up ``threshold_ms`` late or more.
+    """A separate process with a sleeper thread pinned to each CPU, logging every wake-up ``threshold_ms`` late or more.
 
     A host that takes the virtual machine's CPUs away stalls every process on
     them; the sleepers see the same gap, which tells such stalls apart from a
@@ -184,10 +230,8 @@ def stall_monitor_main(threshold_ms: float, tick_s: float = 0.001) -> int:
     stop = threading.Event()
 
     def sleeper(cpu: int) -> None:
-        try:
+        with contextlib.suppress(OSError):
             os.sched_setaffinity(threading.get_native_id(), {cpu})
-        except OSError:
-            pass
         last = time.monotonic_ns()
         while not stop.is_set():
             time.sleep(tick_s)
@@ -211,12 +255,14 @@ def stall_monitor_main(threshold_ms: float, tick_s: float = 0.001) -> int:
     return 0
 
 
-def soak(env: dict[str, str], controller: str, seconds: float, warmup: float = 10.0) -> dict[str, object]:
+def soak(env: dict[str, str], controller: str, seconds: float, warmup: float = 10.0,
+         waiter: str | None = None) -> dict[str, object]:
     """Real-time stack for ``seconds`` of wall time, with an echo node pinged in the same run."""
     os.environ.update({k: env[k] for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "RMW_IMPLEMENTATION",
                                            "ROS_LOG_DIR")})
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import JointState
 
@@ -224,10 +270,11 @@ def soak(env: dict[str, str], controller: str, seconds: float, warmup: float = 1
     from clutch_ros.ros.messages import DATA_QOS, received_wall_ns, stamp_ns
 
     log_dir = Path(tempfile.mkdtemp(prefix="clutch_ros_bench_"))
-    procs = Procs(env, log_dir)
-    rclpy.init()
-    node = rclpy.create_node("bench_probe")
-    executor = SingleThreadedExecutor()
+    procs = Procs(env, log_dir, waiter)
+    context = Context()  # one per run: several runs share this process
+    rclpy.init(context=context)
+    node = rclpy.create_node("bench_probe", context=context)
+    executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     status: list[dict[str, str]] = []
     stamps: list[int] = []
@@ -295,8 +342,9 @@ def soak(env: dict[str, str], controller: str, seconds: float, warmup: float = 1
     finally:
         monitor.__exit__()
         procs.stop_all()
+        executor.shutdown()
         node.destroy_node()
-        rclpy.try_shutdown()
+        rclpy.try_shutdown(context=context)
     measured = status[warm_status:]
     # Fail-safe events inside the measured window, each with the machine stalls that led up to it.
     timeout_ns = round(PlantNodeParams().command_timeout * 1e9)
@@ -332,12 +380,57 @@ def soak(env: dict[str, str], controller: str, seconds: float, warmup: float = 1
     }
 
 
+WAITER_FIGURES = ("lockstep_real_time_factor", "round_trip_p50_us", "round_trip_p99_us", "period_error_p50_us",
+                  "period_error_p99_us", "period_error_max_us", "missed_deadlines", "failsafe_events",
+                  "echo_round_trip_p50_us")
+
+
+def compare_waiters(env: dict[str, str], controller: str, reps: int, lockstep_duration: float, seconds: float,
+                    warmup: float) -> dict[str, object]:
+    """Each of :data:`WAITERS` in every node, in turn, ``reps`` times: medians and ratios against Spinner.
+
+    The order of the waiters rotates from one repetition to the next, so that
+    none always runs first (or last) on a machine whose load drifts.
+    """
+    runs: dict[str, dict[str, list[float]]] = {w: {k: [] for k in WAITER_FIGURES} for w in WAITERS}
+    for rep in range(reps):
+        for waiter in WAITERS[rep % len(WAITERS):] + WAITERS[:rep % len(WAITERS)]:
+            figures = runs[waiter]
+            figures["lockstep_real_time_factor"].append(lockstep_run(env, controller, lockstep_duration, waiter))
+            rt = soak(env, controller, seconds, warmup=warmup, waiter=waiter)
+            rtt, period, echo = rt["round_trip_us"], rt["period_error_us"], rt["echo_round_trip_us"]
+            figures["round_trip_p50_us"].append(rtt["p50"])  # type: ignore[index]
+            figures["round_trip_p99_us"].append(rtt["p99"])  # type: ignore[index]
+            figures["period_error_p50_us"].append(period["p50"])  # type: ignore[index]
+            figures["period_error_p99_us"].append(period["p99"])  # type: ignore[index]
+            figures["period_error_max_us"].append(period["max"])  # type: ignore[index]
+            figures["missed_deadlines"].append(rt["missed_deadlines"])  # type: ignore[arg-type]
+            figures["failsafe_events"].append(rt["failsafe_events"])  # type: ignore[arg-type]
+            figures["echo_round_trip_p50_us"].append(echo["p50"])  # type: ignore[index]
+            print(f"  {waiter:8s} rep {rep + 1}: lock-step {figures['lockstep_real_time_factor'][-1]:.1f}x, "
+                  f"round trip p50 {rtt['p50']:.0f} us, p99 {rtt['p99']:.0f} us, "  # type: ignore[index]
+                  f"period error p99 {period['p99']:.0f} us, missed {rt['missed_deadlines']}", flush=True)
+    medians = {w: {k: statistics.median(v) for k, v in figures.items()} for w, figures in runs.items()}
+    ratios = {w: {k: (medians[w][k] / medians["spinner"][k] if medians["spinner"][k] else float("nan"))
+                  for k in WAITER_FIGURES} for w in WAITERS}
+    return {"repetitions": reps, "lockstep_duration_s": lockstep_duration, "realtime_seconds": seconds,
+            "realtime_warmup_s": warmup, "events_executor_not_in": list(EVENTS_UNSUPPORTED),
+            "runs": runs, "median": medians, "ratio_to_spinner": ratios}
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["--run-node"]:
+        return node_main(argv[1], argv[2:])
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--controller", default="pwlq")
     parser.add_argument("--lockstep-duration", type=float, default=20.0)
     parser.add_argument("--lockstep-runs", type=int, default=3)
     parser.add_argument("--soak", type=float, default=600.0, help="real-time soak length in s (0 skips it)")
+    parser.add_argument("--waiter-reps", type=int, default=3,
+                        help="repetitions of the side-by-side waiter runs (0 skips them)")
+    parser.add_argument("--waiter-seconds", type=float, default=30.0, help="real-time length of each waiter run in s")
+    parser.add_argument("--waiter-warmup", type=float, default=5.0, help="warm-up before each waiter run in s")
     parser.add_argument("--out", type=Path, default=RESULTS)
     parser.add_argument("--echo", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--stall-monitor", type=float, metavar="MS", help=argparse.SUPPRESS)
@@ -365,12 +458,26 @@ def main(argv: list[str] | None = None) -> int:
               f"{rt['echo_round_trip_us'].get('p50', float('nan')):.0f} us, p99 "
               f"{rt['echo_round_trip_us'].get('p99', float('nan')):.0f} us; p99 ratio "
               f"{rt['round_trip_p99_over_echo_p99']:.2f}")
-        print(f"  period error p50 {rt['period_error_us'].get('p50', float('nan')):.0f} us, p99 "
-              f"{rt['period_error_us'].get('p99', float('nan')):.0f} us, max {rt['period_error_us'].get('max', float('nan')):.0f} us; "
+        period = rt["period_error_us"]
+        print(f"  period error p50 {period.get('p50', float('nan')):.0f} us, p99 "
+              f"{period.get('p99', float('nan')):.0f} us, max {period.get('max', float('nan')):.0f} us; "
               f"missed deadlines {rt['missed_deadlines']}; fail-safe events {rt['failsafe_events']} "
               f"({rt['failsafe_events_without_machine_stall']} without a machine stall; "
               f"{rt['machine_stalls']['count']} machine stalls, longest {rt['machine_stalls']['max_ms']:.0f} ms)")
         print(f"  RSS growth (KiB): {rt['rss_growth_kib']}")
+    if args.waiter_reps > 0:
+        print(f"waiters, {args.waiter_reps} repetitions:", flush=True)
+        waiters = compare_waiters(env, args.controller, args.waiter_reps, args.lockstep_duration,
+                                  args.waiter_seconds, args.waiter_warmup)
+        result["waiters"] = waiters
+        for waiter in WAITERS:
+            m, r = waiters["median"][waiter], waiters["ratio_to_spinner"][waiter]  # type: ignore[index]
+            print(f"  {waiter:8s} median: lock-step {m['lockstep_real_time_factor']:.1f}x "
+                  f"({r['lockstep_real_time_factor']:.2f}), round trip p50 {m['round_trip_p50_us']:.0f} us "
+                  f"({r['round_trip_p50_us']:.2f}), p99 {m['round_trip_p99_us']:.0f} us "
+                  f"({r['round_trip_p99_us']:.2f}), "
+                  f"period error p99 {m['period_error_p99_us']:.0f} us ({r['period_error_p99_us']:.2f}), "
+                  f"missed deadlines {m['missed_deadlines']:.0f}")
     result["load_average_end"] = os.getloadavg()
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")

@@ -6,8 +6,9 @@
 * :mod:`.player` and :mod:`.replay`: bags republished on the graph (``clutch_ros replay``);
 * :mod:`.messages`: messages to and from the core's signals; :mod:`.ros_params`: dataclass
   parameters declared, validated and updated on a node;
-* :mod:`.spinner`, :mod:`.runner`, :mod:`.parameter_watch`: the single-threaded wait,
-  the node life cycle and parameter events.
+* :mod:`.runner`, :mod:`.spinner`, :mod:`.parameter_watch`: the node life cycle and the
+  executor of each node, the recorder's wait loop, and parameter events;
+* :mod:`.graph_wait`: the launcher's wait for the nodes, in a process of its own.
 
 May import: every package of clutch_ros except :mod:`clutch_ros.experiments`.
 """

@@ -21,8 +21,7 @@ from clutch_ros.core.params import DrivelineParams, PlantNodeParams
 from clutch_ros.plant.driveline import Driveline, open_loop_profile
 from clutch_ros.ros import messages
 from clutch_ros.ros.ros_params import ParameterSet, check_parameter_names
-from clutch_ros.ros.runner import lower_priority, raise_priority, released_on_failure, run_node
-from clutch_ros.ros.spinner import Spinner
+from clutch_ros.ros.runner import Waiter, lower_priority, raise_priority, released_on_failure, run_node
 
 OPEN_LOOP_PACE = 0.1
 """Wall time per sample of an open-loop lock-step run, as a fraction of the sample time."""
@@ -179,7 +178,7 @@ MATCH_GRACE = 2.0
 """Seconds the plant waits, once its peers are in the graph, for its writers to match every one of their readers."""
 
 
-def wait_for_peers(node: PlantNode, spinner: Spinner) -> bool:
+def wait_for_peers(node: PlantNode, executor: Waiter) -> bool:
     """Spin until the subscribers and (unless open loop) a command publisher are there.
 
     Being in the graph is not yet being matched: a sample published before a
@@ -201,11 +200,11 @@ def wait_for_peers(node: PlantNode, spinner: Spinner) -> bool:
             matched = all(pub.get_subscription_count() >= node.count_subscribers(pub.topic_name) for pub in publishers)
             if matched or time.monotonic() - present_at > MATCH_GRACE:
                 return True
-        spinner.spin_once(timeout_sec=0.05)
+        executor.spin_once(timeout_sec=0.05)
     return False
 
 
-def run_lockstep(node: PlantNode, spinner: Spinner) -> None:
+def run_lockstep(node: PlantNode, executor: Waiter) -> None:
     """Advance one sample each time the command stamped for the current sample has arrived."""
     started = node.settings.values.open_loop
     wall_start = time.monotonic_ns()
@@ -215,7 +214,7 @@ def run_lockstep(node: PlantNode, spinner: Spinner) -> None:
             # Not ahead of `limit` times real time: sample k goes out no earlier than k dt / limit.
             due = wall_start + round(node.stamp_ns / limit)
             while time.monotonic_ns() < due:
-                spinner.spin_once(timeout_sec=(due - time.monotonic_ns()) * 1e-9)
+                executor.spin_once(timeout_sec=(due - time.monotonic_ns()) * 1e-9)
         node.publish()
         if not node.settings.values.open_loop:
             published = time.monotonic_ns()
@@ -223,7 +222,7 @@ def run_lockstep(node: PlantNode, spinner: Spinner) -> None:
                 waited = time.monotonic_ns() - published
                 if waited > node.guard.timeout_ns:
                     break
-                spinner.spin_once(timeout_sec=(node.guard.timeout_ns - waited) * 1e-9)
+                executor.spin_once(timeout_sec=(node.guard.timeout_ns - waited) * 1e-9)
             if node.guard.latest_stamp_ns != node.stamp_ns and not started:
                 continue  # nothing has answered yet: offer the first sample again
             started = True
@@ -233,12 +232,12 @@ def run_lockstep(node: PlantNode, spinner: Spinner) -> None:
         else:
             # No command paces an open-loop lock-step run: hold it to ten times
             # real time, which keeps a recorder within the publishers' history.
-            spinner.spin_once(timeout_sec=OPEN_LOOP_PACE * node.physics.values.sample_time)
+            executor.spin_once(timeout_sec=OPEN_LOOP_PACE * node.physics.values.sample_time)
             node.advance(time.monotonic_ns())
     node.publish()
 
 
-def run_realtime(node: PlantNode, spinner: Spinner) -> None:
+def run_realtime(node: PlantNode, executor: Waiter) -> None:
     """A 100 Hz loop against absolute deadlines, holding the latest command between samples."""
     dt = node.dt_ns
     node.publish()
@@ -251,7 +250,7 @@ def run_realtime(node: PlantNode, spinner: Spinner) -> None:
             remaining = deadline - time.monotonic_ns()
             if remaining <= 300_000:
                 break
-            spinner.spin_once(timeout_sec=(remaining - 300_000) * 1e-9)
+            executor.spin_once(timeout_sec=(remaining - 300_000) * 1e-9)
         while time.monotonic_ns() < deadline:
             pass
         lateness = time.monotonic_ns() - deadline
@@ -264,11 +263,11 @@ def run_realtime(node: PlantNode, spinner: Spinner) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return run_node(PlantNode, argv, body=_body)
+    return run_node(PlantNode, argv, body=_body, message_info=True)
 
 
-def _body(node: PlantNode, spinner: Spinner) -> int:
-    if not wait_for_peers(node, spinner):
+def _body(node: PlantNode, executor: Waiter) -> int:
+    if not wait_for_peers(node, executor):
         node.get_logger().error("gave up waiting for the controller and subscribers "
                                 f"after {node.settings.values.start_timeout:.0f} s")
         return 1
@@ -277,9 +276,9 @@ def _body(node: PlantNode, spinner: Spinner) -> int:
     start = time.monotonic()
     node.get_logger().info(f"launch starts ({node.settings.values.mode}, {node.physics.values.plant_model} plant)")
     if node.settings.values.mode == "lockstep":
-        run_lockstep(node, spinner)
+        run_lockstep(node, executor)
     else:
-        run_realtime(node, spinner)
+        run_realtime(node, executor)
     wall = time.monotonic() - start
     lower_priority()
     node.get_logger().info(f"finished at t = {node.stamp_ns * 1e-9:.2f} s after {wall:.2f} s wall clock "
@@ -293,7 +292,7 @@ def _body(node: PlantNode, spinner: Spinner) -> int:
             node.get_logger().warning(f"{publisher.topic_name}: not every subscriber acknowledged the last samples")
     end = time.monotonic() + 0.2
     while time.monotonic() < end:
-        spinner.spin_once(timeout_sec=0.05)
+        executor.spin_once(timeout_sec=0.05)
     return 0
 
 

@@ -26,8 +26,7 @@ from clutch_ros.core.params import ParameterError
 from clutch_ros.core.topics import TOPICS
 from clutch_ros.ros.parameter_watch import ParameterWatch
 from clutch_ros.ros.ros_params import ParameterSet, check_parameter_names
-from clutch_ros.ros.runner import released_on_failure, run_node
-from clutch_ros.ros.spinner import Spinner
+from clutch_ros.ros.runner import Waiter, released_on_failure, run_node
 
 RECEIVE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                          durability=DurabilityPolicy.VOLATILE)
@@ -202,16 +201,17 @@ class RecorderNode(Node):
               flush=True)
 
 
-def _record(node: RecorderNode, spinner: Spinner) -> int:
+def _record(node: RecorderNode, waiter: Waiter) -> int:
     while not node.finished():
-        spinner.spin_once(timeout_sec=0.05)
+        waiter.spin_once(timeout_sec=0.05)
     return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     # rclpy's own handlers would shut the context down at once and drop what DDS still holds;
     # here a signal starts a short drain, then the bag is closed and rclpy shut down.
-    return run_node(RecorderNode, argv, body=_record, stop_handler=lambda node: node.request_stop,
+    return run_node(RecorderNode, argv, body=_record, message_info=True, high_rate=True,
+                    stop_handler=lambda node: node.request_stop,
                     close=RecorderNode.close)
 
 

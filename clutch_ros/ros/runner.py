@@ -2,17 +2,19 @@
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import gc
 import os
 import signal
 import sys
 from collections.abc import Callable, Sequence
-from typing import Any, TypeVar
+from typing import Any, Protocol, TypeVar
 
 import rclpy
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException, ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
@@ -20,6 +22,45 @@ from clutch_ros.core.params import ParameterError
 from clutch_ros.ros.spinner import Spinner
 
 N = TypeVar("N", bound=Node)
+
+
+class Waiter(Protocol):
+    """What a node's body spins: an rclpy executor, or the recorder's :class:`Spinner`."""
+
+    def spin_once(self, timeout_sec: float | None = None) -> None: ...
+
+
+def make_executor(node: Node, *, message_info: bool = False, high_rate: bool = False) -> Waiter:
+    """What serves ``node`` in its process, with the node added to it (docs/ros.md has the figures).
+
+    * rclpy's EventsExecutor, as fast as :class:`Spinner` on the control path
+      and with a shorter tail;
+    * a SingleThreadedExecutor for a node with a subscription whose callback
+      takes the message info (``message_info``: the plant's round trip):
+      EventsExecutor raises SystemError on such a callback (rclpy 7.1.5);
+    * a :class:`Spinner` over one when such a node must also keep up with
+      every topic of a lock-step run (``high_rate``: the recorder):
+      SingleThreadedExecutor falls more than the 100-sample history of the
+      controller's topics behind and loses their messages.
+    """
+    executor: Executor
+    if not message_info:
+        executor = EventsExecutor(context=node.context)
+    else:
+        executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    return Spinner(node, executor) if message_info and high_rate else executor
+
+
+def spin(executor: Waiter, node: Node) -> None:
+    """Serve the node until its context shuts down; then raise :class:`ExternalShutdownException`.
+
+    A loop of ``spin_once``: ``EventsExecutor.spin()`` does not return when the
+    context shuts down (rclpy 7.1.5), SIGINT included; its ``spin_once`` raises.
+    """
+    while node.context.ok():
+        executor.spin_once(timeout_sec=0.1)
+    raise ExternalShutdownException()
 
 
 def raise_priority(node: Node, priority: int) -> None:
@@ -102,16 +143,14 @@ def released_on_failure(init: F) -> F:
         try:
             init(self, *args, **kwargs)
         except BaseException:
-            try:
+            with contextlib.suppress(Exception):  # the node never got as far as owning a handle
                 self.destroy_node()
-            except Exception:  # noqa: BLE001 - the node never got as far as owning a handle
-                pass
             raise
     return wrapper  # type: ignore[return-value]
 
 
 def run_node(factory: Callable[[], N], argv: Sequence[str] | None,
-             body: Callable[[N, Spinner], int] | None = None, *,
+             body: Callable[[N, Waiter], int] | None = None, *, message_info: bool = False, high_rate: bool = False,
              priority: Callable[[N], int] | None = None,
              stop_handler: Callable[[N], Callable[[int, Any], None]] | None = None,
              close: Callable[[N], None] | None = None) -> int:
@@ -121,7 +160,8 @@ def run_node(factory: Callable[[], N], argv: Sequence[str] | None,
     naming the parameter, never a traceback. SIGINT ends it with exit code 0.
     With ``stop_handler``, rclpy installs no signal handlers: SIGINT and SIGTERM
     call the node's handler instead (the recorder drains before it closes), and
-    ``close`` runs before the node is destroyed.
+    ``close`` runs before the node is destroyed. ``message_info`` and
+    ``high_rate`` choose what serves the node (see :func:`make_executor`).
     """
     args = [sys.argv[0]] + list(sys.argv[1:] if argv is None else argv)
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO if stop_handler else SignalHandlerOptions.ALL)
@@ -135,19 +175,18 @@ def run_node(factory: Callable[[], N], argv: Sequence[str] | None,
             signal.signal(signal.SIGTERM, handler)
         if priority is not None:
             raise_priority(node, priority(node))
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        spinner = Spinner(node, executor)
+        executor = make_executor(node, message_info=message_info, high_rate=high_rate)
         freeze_heap()
         if body is None:
-            spinner.spin()
+            spin(executor, node)
         else:
-            code = body(node, spinner)
+            code = body(node, executor)
     except (KeyboardInterrupt, ExternalShutdownException):
         code = 0
     except (ParameterError, StartupError, InvalidParameterValueException, InvalidParameterTypeException,
             ParameterException) as exc:
-        name = node.get_name() if node is not None else getattr(factory, "__name__", "node").removesuffix("Node").lower()
+        name = (node.get_name() if node is not None
+                else getattr(factory, "__name__", "node").removesuffix("Node").lower())
         print(f"{name}: {exc}", file=sys.stderr)
         code = 2
     finally:

@@ -1,4 +1,12 @@
-"""A lean wait loop for the nodes' data path, with the executor kept for everything else."""
+"""The recorder's lean wait loop, with the executor kept for everything else.
+
+The other nodes spin rclpy's executors (:func:`clutch_ros.ros.runner.make_executor`).
+The recorder needs the message info of every message at the rate of a lock-step run,
+which neither of rclpy's single-threaded executors gives (rclpy 7.1.5): EventsExecutor
+raises SystemError on a callback that takes the info, and SingleThreadedExecutor
+falls behind (docs/ros.md). rclpy has no public wait set, so this loop builds one
+from ``rclpy.impl``: the one place in clutch_ros that uses rclpy's internals.
+"""
 
 from __future__ import annotations
 
