@@ -316,6 +316,8 @@ class DrivelineBatch:
         self._near_now = np.zeros((self.n, GUARDS))
         self._carried_now = np.zeros((self.n, NZ))
         self._slip_gain_now = np.zeros(self.n)
+        self._stuck_now = np.zeros(self.n, dtype=bool)
+        self._at_zero_now = np.zeros((self.n, GUARDS), dtype=bool)
         self._sample = self._make_sample()
         return self._sample
 
@@ -369,13 +371,15 @@ class DrivelineBatch:
 
     def _make_sample(self) -> BatchSample:
         z = self.z
-        idx = np.arange(self.n)
+        self._refresh()
+        clutch_torque = np.where(self._stuck_now, (self._carried_now * z).sum(axis=1),
+                                 self._slip_gain_now * z[:, CAP])
         twist_rate = z[:, W_C] / self.gear_ratio - z[:, W_V]
         dw_v = (z[:, T_S] + self.shaft_damping * twist_rate - self.load) / self.vehicle_inertia
         return BatchSample(
             stamp_ns=self.k * self.dt_ns, engine_speed=z[:, W_E].copy(), clutch_speed=z[:, W_C].copy(),
             wheel_speed=z[:, W_V].copy(), engine_torque=z[:, T_E].copy(),
-            clutch_torque=self._clutch_torque(z, idx), shaft_torque=z[:, T_S].copy(),
+            clutch_torque=clutch_torque, shaft_torque=z[:, T_S].copy(),
             clutch_capacity=self.gain * z[:, CAP], clutch_demand=z[:, DEM].copy(),
             vehicle_speed=z[:, W_V] * self.wheel_radius, vehicle_accel=dw_v * self.wheel_radius,
             locked=self.clutch == STICK, stalled=self.stalled.copy())
@@ -435,6 +439,8 @@ class DrivelineBatch:
             self._carried_now[changed] = self.carried[g, (self.engine[changed] == STOPPED).astype(int)]
             clutch = self.clutch[changed]
             self._slip_gain_now[changed] = np.where(clutch == SLIP_POSITIVE, 1.0, -1.0) * self.gain[changed]
+            self._stuck_now[changed] = clutch == STICK
+            self._at_zero_now[changed] = ~((clutch == STICK)[:, None] & (np.arange(GUARDS) < 2)[None, :])
             self._mode_now[changed] = mc
 
     def _exponentiate(self, maps: NDArray[np.intp]) -> None:
@@ -460,13 +466,15 @@ class DrivelineBatch:
         z = self.z
         self._refresh()
         located = self._near
-        z1 = z.copy()  # the inputs (rows 9..12) hold over the substep
-        z1[:, :9] = np.matmul(self._E_now, z[:, :, None])[:, :, 0]
-        stuck = self.clutch == STICK
-        z1[:, W_C] = np.where(stuck, z1[:, W_E], z1[:, W_C])
-        guards = np.matmul(self._guard_now, z1[:, :, None])[:, :, 0] + self._offset_now
-        margin_slot = stuck[:, None] & (np.arange(GUARDS) < 2)[None, :]
-        tripped = np.any(np.where(margin_slot, guards < 0.0, guards <= 0.0), axis=1)
+        z1 = np.empty_like(z)
+        np.matmul(self._E_now, z[:, :, None], out=z1[:, :9, None])
+        z1[:, 9:] = z[:, 9:]  # the inputs hold over the substep
+        stuck = self._stuck_now
+        np.copyto(z1[:, W_C], z1[:, W_E], where=stuck)
+        guards = np.matmul(self._guard_now, z1[:, :, None])[:, :, 0]
+        guards += self._offset_now
+        # a stick margin trips below zero, the other guards at zero
+        tripped = np.any((guards < 0.0) | ((guards == 0.0) & self._at_zero_now), axis=1)
         near = np.any(guards < self._near_now, axis=1)
         if self.keeps_energy:
             work = 0.5 * self.h * (self._powers_now(z, stuck) + self._powers_now(z1, stuck))
