@@ -31,7 +31,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 from numpy.typing import ArrayLike, NDArray
 
 from clutch_ros import __version__
-from clutch_ros.analysis.metrics import EXTRA_KEYS, METRIC_KEYS
+from clutch_ros.analysis.metrics import ENGINE_FLOOR, EXTRA_KEYS, METRIC_KEYS
 from clutch_ros.analysis.sim import PLANT_ONLY_FIELDS, design_parameters
 from clutch_ros.control.batch import DesignBatch, ReferenceBatch, SupervisorBatch, make_batch_controller
 from clutch_ros.control.reference import ReferenceParams
@@ -310,6 +310,9 @@ def batch_metrics(result: BatchTrace, *, jerk_window_s: float = 0.09,
         "compute_time_p99_us": np.full(n, np.nan),
         "infeasible_steps": np.zeros(n, dtype=np.int64),
         "fallback_steps": np.zeros(n, dtype=np.int64),
+        "engine_floor_violation_s": (we < ENGINE_FLOOR).sum(axis=0) * float(np.median(np.diff(time))),
+        "engine_floor_violation_max_rpm": np.maximum(ENGINE_FLOOR - min_engine, 0.0) / RPM,
+        "slack_active_steps": np.zeros(n, dtype=np.int64),
         "stall_margin_rpm": (min_engine - stall) / RPM,
         "final_slip_rpm": slip[-1] / RPM,
         "lockup_engine_rpm": np.where(locks, we[k_lock, launches] / RPM, np.nan),

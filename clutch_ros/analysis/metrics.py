@@ -61,10 +61,13 @@ from numpy.lib.stride_tricks import sliding_window_view
 from numpy.typing import ArrayLike, NDArray
 
 from clutch_ros.core.params import RPM, DrivelineParams
+from clutch_ros.mpc.problem import EmpcConfig
 
 __all__ = [
     "METRIC_KEYS",
+    "ENGINE_FLOOR",
     "MetricsError",
+    "floor_violation",
     "launch_metrics",
     "lockup_index",
     "dissipated_energy",
@@ -86,8 +89,14 @@ METRIC_KEYS: tuple[str, ...] = (
     "compute_time_p99_us",
     "infeasible_steps",
     "fallback_steps",
+    "engine_floor_violation_s",
+    "engine_floor_violation_max_rpm",
+    "slack_active_steps",
 )
 """The keys docs/metrics.md defines, in its order."""
+
+ENGINE_FLOOR = EmpcConfig().engine_speed_min
+"""Default minimum engine speed w_e,min of the constraint accounting (rad/s): the MPC design's, 1100 rpm."""
 
 EXTRA_KEYS: tuple[str, ...] = (
     "stall_margin_rpm",
@@ -200,6 +209,20 @@ def _cubic_derivative_weights(window: int) -> tuple[NDArray[np.float64], NDArray
     return derivative[half], derivative[:half], derivative[half + 1:]
 
 
+def floor_violation(time: ArrayLike, engine_speed: ArrayLike, floor: float) -> tuple[float, float]:
+    """Time (s) the engine spends under ``floor`` (rad/s) and the largest shortfall (rpm).
+
+    Each sample under the floor counts for the median sample spacing; the
+    shortfall is 0 when the engine never goes under.
+    """
+    t = np.asarray(time, dtype=float)
+    w = np.asarray(engine_speed, dtype=float)
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    under = w < floor
+    shortfall = float(np.max(floor - w)) if w.size else 0.0
+    return float(np.count_nonzero(under)) * dt, max(0.0, shortfall) / RPM
+
+
 def _count(trace: Any, name: str) -> int:
     value = getattr(trace, name, None)
     if value is None:
@@ -250,7 +273,7 @@ def _acceleration(trace: Any, time: NDArray[np.float64], wheel_radius: float, wi
 
 def launch_metrics(trace: Any, *, lock_band: float | None = None, stall_speed: float | None = None,
                    wheel_radius: float | None = None, jerk_window_s: float = 0.09,
-                   settle_delay_s: float = 0.2) -> dict[str, Any]:
+                   settle_delay_s: float = 0.2, engine_floor: float = ENGINE_FLOOR) -> dict[str, Any]:
     """The launch metrics of one trace (docs/metrics.md).
 
     Parameters
@@ -260,7 +283,7 @@ def launch_metrics(trace: Any, *, lock_band: float | None = None, stall_speed: f
         ``clutch_torque``, ``shaft_torque``, ``reference`` (Nm),
         ``vehicle_speed`` (m/s), ``vehicle_accel`` (m/s^2), and optionally
         ``clutch_demand`` (Nm), ``compute_time_us``, ``infeasible``,
-        ``fallback``.
+        ``fallback``, ``slack_active``.
     lock_band : float, optional
         Stick band eta on ``|w_e - w_c|`` (rad/s); the trace's ``lock_band``
         attribute by default, else 0.5 rad/s.
@@ -277,6 +300,9 @@ def launch_metrics(trace: Any, *, lock_band: float | None = None, stall_speed: f
         Window of the Savitzky-Golay jerk derivative (s), see :func:`jerk`.
     settle_delay_s : float
         Delay after lock-up before ``ts_tracking_rms_rel`` is evaluated (s).
+    engine_floor : float
+        Minimum engine speed w_e,min (rad/s) of ``engine_floor_violation_s`` and
+        ``engine_floor_violation_max_rpm``; the MPC design's 1100 rpm by default.
 
     Returns
     -------
@@ -336,6 +362,7 @@ def launch_metrics(trace: Any, *, lock_band: float | None = None, stall_speed: f
             compute_p99 = float(np.percentile(values, 99.0))
 
     lock_engine = None if k_lock is None else float(engine_speed[k_lock] / RPM)
+    floor_time, floor_rpm = floor_violation(time, engine_speed, engine_floor)
     result: dict[str, Any] = {
         "lockup_time_s": lockup_time,
         "dissipated_energy_kJ": energy * 1e-3,
@@ -350,6 +377,9 @@ def launch_metrics(trace: Any, *, lock_band: float | None = None, stall_speed: f
         "compute_time_p99_us": compute_p99,
         "infeasible_steps": _count(trace, "infeasible"),
         "fallback_steps": _count(trace, "fallback"),
+        "engine_floor_violation_s": floor_time,
+        "engine_floor_violation_max_rpm": floor_rpm,
+        "slack_active_steps": _count(trace, "slack_active"),
         "stall_margin_rpm": (min_engine - stall) / RPM,
         "final_slip_rpm": float(slip[-1] / RPM),
         "lockup_engine_rpm": lock_engine,

@@ -95,7 +95,7 @@ def design_parameters(plant: DrivelineParams) -> DrivelineParams:
 _COLUMNS = ("", "engine_speed", "clutch_speed", "wheel_speed", "engine_torque", "clutch_torque", "shaft_torque",
             "vehicle_speed", "vehicle_accel", "reference", "reference_d1", "reference_d2", "reference_d3",
             "engine_launch_speed", "pedal", "clutch_demand", "engine_request", "locked", "stalled",
-            "controller_mode", "controller_region", "infeasible", "fallback", "compute_time_us")
+            "controller_mode", "controller_region", "infeasible", "fallback", "compute_time_us", "slack_active")
 """Trace fields in the order of one recorded row; the first entry is the stamp (ns)."""
 
 
@@ -176,7 +176,7 @@ def simulate(*, controller: str, plant: DrivelineParams, reference: ReferencePar
                 y.shaft_torque, sample.vehicle_speed, sample.vehicle_accel,
                 ref.r, ref.r_d1, ref.r_d2, ref.r_d3, ref.engine_launch_speed, ref.pedal,
                 command.clutch_torque, command.engine_torque, sample.locked, sample.stalled,
-                out.mode, out.region, out.infeasible, out.fallback, elapsed * 1e-3))
+                out.mode, out.region, out.infeasible, out.fallback, elapsed * 1e-3, out.slack_active))
         if k < steps:
             applied = command if disturbance is None else disturbance(stamp * 1e-9, command)
             sample = driveline.step(applied)
@@ -184,7 +184,7 @@ def simulate(*, controller: str, plant: DrivelineParams, reference: ReferencePar
     table = np.array(records, dtype=float)
     columns: dict[str, Any] = {name: table[:, j] for j, name in enumerate(_COLUMNS) if name}
     columns["time"] = table[:, 0].astype(np.int64) * 1e-9
-    for name in ("locked", "stalled", "infeasible", "fallback"):
+    for name in ("locked", "stalled", "infeasible", "fallback", "slack_active"):
         columns[name] = columns[name] != 0.0
     for name in ("controller_mode", "controller_region"):
         columns[name] = columns[name].astype(np.int64)

@@ -174,7 +174,8 @@ def trace_messages(trace: RunTrace) -> Iterator[tuple[str, int, dict[str, Any]]]
                     "strategy": trace.strategy[k], "mode": int(trace.controller_mode[k]),
                     "region": int(trace.controller_region[k]),
                     "compute_time_us": float(trace.compute_time_us[k]),
-                    "infeasible": bool(trace.infeasible[k]), "fallback": bool(trace.fallback[k])})
+                    "infeasible": bool(trace.infeasible[k]), "fallback": bool(trace.fallback[k]),
+                    "slack_active": bool(trace.slack_active[k])})
 
 
 def write_trace(trace: RunTrace, path: str | Path, *, topics: Iterable[str] | None = None,
@@ -358,6 +359,7 @@ def load_trace(source: str | Path | BagReader, *, require: Sequence[str] = (STAT
         compute_time_us=exact(controller, lambda v: _number(v.get("compute_time_us")), math.nan, float),
         infeasible=exact(controller, lambda v: _flag(v.get("infeasible")), False, bool),
         fallback=exact(controller, lambda v: _flag(v.get("fallback")), False, bool),
+        slack_active=exact(controller, lambda v: _flag(v.get("slack_active")), False, bool),
         strategy=exact(controller, lambda v: v.get("strategy", ""), "", object),
         metadata=metadata, lock_band=band)
 

@@ -87,7 +87,9 @@ class ControlOutput:
 
     ``mode`` is the design-model mode the controller used (0 slip, 1 stick);
     ``region`` the explicit-MPC region index, or -1; ``infeasible`` and
-    ``fallback`` flag steps where the optimiser failed or a fallback law acted.
+    ``fallback`` flag steps where the optimiser failed or a fallback law acted;
+    ``slack_active`` steps whose plan relies on the slack of a softened state
+    constraint (the MPC: its first predicted state violates the hard bound).
     """
 
     command: Command
@@ -95,3 +97,4 @@ class ControlOutput:
     region: int = -1
     infeasible: bool = False
     fallback: bool = False
+    slack_active: bool = False

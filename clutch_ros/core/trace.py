@@ -36,7 +36,7 @@ _FLOAT_REQUIRED = ("engine_speed", "clutch_speed", "wheel_speed", "engine_torque
 _FLOAT_OPTIONAL = ("clutch_demand", "engine_request", "reference", "reference_d1", "reference_d2", "reference_d3",
                    "engine_launch_speed", "pedal", "vehicle_speed", "vehicle_accel", "compute_time_us")
 _INT_OPTIONAL = ("controller_mode", "controller_region")
-_BOOL_OPTIONAL = ("infeasible", "fallback", "stalled")
+_BOOL_OPTIONAL = ("infeasible", "fallback", "stalled", "slack_active")
 
 
 class TraceError(ValueError):
@@ -76,7 +76,7 @@ class RunTrace:
         Design-model mode (0 slip, 1 stick) and explicit-MPC region; -1 unknown.
     compute_time_us : array, us, optional
         Controller compute time per step; NaN where unknown.
-    infeasible, fallback, stalled : bool array, optional
+    infeasible, fallback, stalled, slack_active : bool array, optional
         Flags per sample; False where unknown.
     strategy : object array of str, optional
         Active strategy per sample; "" where unknown.
@@ -110,6 +110,7 @@ class RunTrace:
     infeasible: NDArray[np.bool_] | None = None
     fallback: NDArray[np.bool_] | None = None
     stalled: NDArray[np.bool_] | None = None
+    slack_active: NDArray[np.bool_] | None = None
     strategy: NDArray[np.object_] | None = None
     metadata: dict[str, Any] = dataclasses.field(default_factory=dict)
     lock_band: float = DEFAULT_LOCK_BAND

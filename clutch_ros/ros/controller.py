@@ -152,7 +152,8 @@ class ControllerNode(Node):
             del self.pending[stamp]
         self.pub_status.publish(messages.status_msg(y.stamp_ns, "controller", {
             "strategy": self.strategy, "mode": out.mode, "region": out.region, "compute_time_us": compute_us,
-            "infeasible": out.infeasible, "fallback": out.fallback, "locked": self.supervisor.locked,
+            "infeasible": out.infeasible, "fallback": out.fallback, "slack_active": out.slack_active,
+            "locked": self.supervisor.locked,
             "blending": self.supervisor.blending, "stall_guard": self.supervisor.guarding, "switches": self.switches,
             "rejected_inputs": self.rejected,
         }, level=1 if out.infeasible or out.fallback else 0))
