@@ -259,3 +259,63 @@ def test_best_effort_publisher_is_received_best_effort(tmp_path: Path) -> None:
     (profile,) = yaml.safe_load(topics["/driver/pedal"].metadata["offered_qos_profiles"])
     assert profile["reliability"] == "best_effort"
     assert [round(m.data) for _, m in BagReader(tmp_path / "best_effort").decoded()] == list(range(20))
+
+
+@pytest.mark.parametrize("publisher_first", [True, False], ids=["publisher_first", "recorder_first"])
+def test_latched_launch_announcement_is_recorded_once(tmp_path: Path, publisher_first: bool) -> None:
+    """In process (private context): the first /driveline/launch, published transient local before the
+    recorder has matched it, is in the bag (read with rosbags), and its history offered again to the
+    recorder's transient-local subscription is not written twice."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from rclpy.qos import DurabilityPolicy
+
+    from clutch_ros.ros import messages
+    from clutch_ros.ros.recorder import RecorderNode
+
+    bag = tmp_path / "latched"
+    context = Context()
+    rclpy.init(context=context, args=[])
+    try:
+        executor = SingleThreadedExecutor(context=context)
+
+        def spin_until(predicate, timeout: float) -> bool:  # type: ignore[no-untyped-def]
+            end = time.monotonic() + timeout
+            while time.monotonic() < end and not predicate():
+                executor.spin_once(timeout_sec=0.02)
+            return bool(predicate())
+
+        def announce(node, k: int):  # type: ignore[no-untyped-def]
+            publisher = node.create_publisher(messages.DiagnosticArray, "/driveline/launch", messages.LATCHED_QOS)
+            publisher.publish(messages.status_msg(k * 10_000_000, "plant", {"launch": k, "index": k}))
+            return publisher
+
+        other = rclpy.create_node("latched_publisher", context=context)
+        executor.add_node(other)
+        publisher = announce(other, 0) if publisher_first else None
+        recorder = RecorderNode(context=context, parameter_overrides=[
+            Parameter("bag", value=str(bag)), Parameter("query_parameters", value=False)])
+        executor.add_node(recorder)
+        if publisher is None:
+            spin_until(lambda: False, timeout=0.3)
+            publisher = announce(other, 0)
+        assert spin_until(lambda: recorder.subscription_durability["/driveline/launch"]
+                          == DurabilityPolicy.TRANSIENT_LOCAL and publisher.get_subscription_count() > 0, timeout=10)
+        spin_until(lambda: False, timeout=1.0)  # the history reaches the new subscription
+        publisher.publish(messages.status_msg(10_000_000, "plant", {"launch": 1, "index": 1}))
+        assert spin_until(lambda: recorder.writer.topics.get("/driveline/launch") is not None
+                          and recorder.writer.topics["/driveline/launch"].message_count >= 2, timeout=5)
+        spin_until(lambda: False, timeout=0.5)
+        recorder.close()
+        recorder.destroy_node()
+        other.destroy_node()
+    finally:
+        rclpy.shutdown(context=context)
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    with RosbagsReader(bag) as reader:
+        launches = [c for c in reader.connections if c.topic == "/driveline/launch"]
+        indices = [index_of("/driveline/launch", typestore.deserialize_cdr(raw, connection.msgtype))
+                   for connection, _, raw in reader.messages(connections=launches)]
+    assert indices == [0, 1]

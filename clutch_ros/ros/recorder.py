@@ -97,6 +97,12 @@ class RecorderNode(Node):
             "start_time": dt.datetime.now(dt.timezone.utc).isoformat(), **provenance()})
         self.subscriptions_by_topic: dict[str, Any] = {}
         self.subscription_qos: dict[str, ReliabilityPolicy] = {}
+        self.subscription_durability: dict[str, DurabilityPolicy] = {}
+        # Source time of the last message recorded per topic, and, for a topic re-subscribed
+        # transient local, the newest one recorded before: its publisher's history, offered
+        # again to the new subscription, is not written twice.
+        self.last_source_ns: dict[str, int] = {}
+        self.replayed_until_ns: dict[str, int] = {}
         self.stop_at: float | None = None
         self.closed = False
         self._subscribe_known()
@@ -119,15 +125,26 @@ class RecorderNode(Node):
             self.get_logger().error(f"cannot record {name}: message type {type_name!r} unknown ({exc})")
             self.wanted.pop(name, None)
             return
-        qos = RECEIVE_QOS
-        if self._best_effort_publisher(name):
-            qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000, reliability=ReliabilityPolicy.BEST_EFFORT)
+        reliability = ReliabilityPolicy.BEST_EFFORT if self._best_effort_publisher(name) else ReliabilityPolicy.RELIABLE
+        durability = DurabilityPolicy.TRANSIENT_LOCAL if self._latched_publisher(name) else DurabilityPolicy.VOLATILE
+        qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=RECEIVE_QOS.depth, reliability=reliability,
+                         durability=durability)
 
         def on_message(data: bytes, info: dict[str, Any], topic: str = name, kind: str = type_name) -> None:
             self._record(topic, kind, data, info)
 
         self.subscriptions_by_topic[name] = self.create_subscription(msg_type, name, on_message, qos, raw=True)
         self.subscription_qos[name] = qos.reliability
+        self.subscription_durability[name] = qos.durability
+
+    def _latched_publisher(self, name: str) -> bool:
+        """Whether the topic's publishers all keep their last messages for late subscribers (transient local).
+
+        A transient-local subscription would not match a volatile publisher, so
+        the recorder asks for the history only where every publisher offers it.
+        """
+        offered = [p.qos_profile.durability for p in self.get_publishers_info_by_topic(name)]
+        return bool(offered) and all(d == DurabilityPolicy.TRANSIENT_LOCAL for d in offered)
 
     def _best_effort_publisher(self, name: str) -> bool:
         """A reliable subscription never matches a best-effort publisher; such topics are received best effort."""
@@ -142,7 +159,11 @@ class RecorderNode(Node):
             offered = [_qos_dict(p.qos_profile) for p in self.get_publishers_info_by_topic(topic)]
             writer.add_topic(topic, type_name, qos_profiles=offered or [default_qos_profile()])
         now = self.get_clock().now().nanoseconds
-        writer.write(topic, data, log_time_ns=now, publish_time_ns=int(info.get("source_timestamp") or now))
+        source_ns = int(info.get("source_timestamp") or now)
+        if source_ns <= self.replayed_until_ns.get(topic, -1):
+            return
+        self.last_source_ns[topic] = source_ns
+        writer.write(topic, data, log_time_ns=now, publish_time_ns=source_ns)
 
     # -- timers ---------------------------------------------------------------------------
     def _tick(self) -> None:
@@ -169,6 +190,13 @@ class RecorderNode(Node):
                   and self._best_effort_publisher(name)):
                 self.get_logger().info(f"{name} has a best-effort publisher: receiving it best effort")
                 self.destroy_subscription(self.subscriptions_by_topic.pop(name))
+                self._subscribe(name, type_name)
+            elif (name in self.subscriptions_by_topic
+                  and self.subscription_durability[name] == DurabilityPolicy.VOLATILE
+                  and self._latched_publisher(name)):
+                self.get_logger().info(f"{name} has a transient-local publisher: receiving its history")
+                self.destroy_subscription(self.subscriptions_by_topic.pop(name))
+                self.replayed_until_ns[name] = self.last_source_ns.get(name, -1)
                 self._subscribe(name, type_name)
         if self.watch is not None:
             self.watch.discover()
