@@ -16,7 +16,7 @@ from collections.abc import Sequence
 
 from clutch_ros.core.signals import Command
 
-__all__ = ["CommandGuard", "SAFE_COMMAND", "parse_command"]
+__all__ = ["CommandGuard", "SAFE_COMMAND", "WriterBinding", "parse_command", "writer_node"]
 
 SAFE_COMMAND = Command(clutch_torque=0.0, engine_torque=0.0)
 
@@ -153,3 +153,55 @@ class StampFilter:
         self.last_ns = stamp_ns
         self.accepted_at_ns = now_ns
         return ""
+
+
+FOREIGN_WRITER = "foreign writer"
+"""The kind under which a :class:`CommandGuard` counts commands from a writer other than the bound one."""
+
+
+def writer_node(writer: str) -> str:
+    """The node name a writer identity claims (``"/controller#1a2b..."`` -> ``"/controller"``; ``""`` if none)."""
+    return writer.split("#", 1)[0]
+
+
+class WriterBinding:
+    """The one writer a node obeys on a topic.
+
+    A writer is named by the identity its messages carry (the ``frame_id`` of
+    their header, ``"<node>#<nonce>"``, fresh in each process; ``""`` for a writer
+    that gives none). The binding takes the writer of the first message the
+    caller accepts (:meth:`bind`); messages of any other writer are foreign
+    (:meth:`is_foreign`), and :meth:`refuse` counts them per writer. The caller
+    decides when the binding may move (:meth:`release`): when the bound writer
+    has left the graph, or when it has stopped answering.
+    """
+
+    def __init__(self) -> None:
+        self.writer: str | None = None
+        self.foreign: Counter[str] = Counter()
+        self.moves = 0
+
+    @property
+    def foreign_total(self) -> int:
+        return sum(self.foreign.values())
+
+    def is_foreign(self, writer: str) -> bool:
+        return self.writer is not None and writer != self.writer
+
+    def refuse(self, writer: str) -> None:
+        self.foreign[writer] += 1
+
+    def bind(self, writer: str) -> bool:
+        """Bind to ``writer`` if nothing is bound; True if this call bound it."""
+        if self.writer is not None:
+            return False
+        self.writer = writer
+        self.moves += 1
+        return True
+
+    def release(self) -> None:
+        self.writer = None
+
+    def foreign_writers(self) -> list[str]:
+        """The node names the foreign writers claim, sorted (``"?"`` for one that names none)."""
+        return sorted({writer_node(w) or "?" for w in self.foreign})

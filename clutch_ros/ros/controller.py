@@ -21,8 +21,12 @@ from clutch_ros.core.signals import Measurement, ReferenceSample
 from clutch_ros.ros import messages
 from clutch_ros.ros.ros_params import ParameterSet, check_parameter_names
 from clutch_ros.ros.runner import StartupError, released_on_failure, run_node
+from clutch_ros.ros.writers import BoundWriter
 
 MAX_PENDING = 200
+
+REFERENCE_SILENCE_NS = 1_000_000_000
+"""Wall time without a reference from the bound writer after which another writer's references are taken."""
 
 
 class ControllerNode(Node):
@@ -58,6 +62,9 @@ class ControllerNode(Node):
         self.pub_status = self.create_publisher(messages.DiagnosticArray, "/controller/status", messages.DATA_QOS)
         self.create_subscription(JointState, "/driveline/joint_states", self._on_state, messages.DATA_QOS)
         self.create_subscription(JointState, "/driveline/reference", self._on_reference, messages.DATA_QOS)
+        self.writer = messages.writer_id(self)
+        # The controller follows one reference: the writer of the first valid reference.
+        self.reference_writer = BoundWriter(self, "/driveline/reference")
         self.create_subscription(messages.DiagnosticArray, "/driveline/launch", self._on_launch, messages.LATCHED_QOS)
         self.get_logger().info(f"strategy {self.strategy!r}")
 
@@ -107,12 +114,23 @@ class ControllerNode(Node):
             self.supervisor.reset()
 
     def _on_reference(self, msg: JointState) -> None:
+        now, writer, bound = time.monotonic_ns(), msg.header.frame_id, self.reference_writer
+        if bound.binding.is_foreign(writer):
+            if now - self.reference_stamps.accepted_at_ns > REFERENCE_SILENCE_NS or bound.left():
+                self.get_logger().warning(f"reference writer {bound.describe(bound.writer)} no longer bound")
+                bound.release()
+            else:
+                bound.binding.refuse(writer)
+                self._reject(f"reference from {bound.describe(writer)}, following {bound.describe(bound.writer)}")
+                return
         ref, reason = messages.reference(msg)
         if ref is not None:
-            reason = self.reference_stamps.check(ref.stamp_ns, time.monotonic_ns(), allow_equal=True)
+            reason = self.reference_stamps.check(ref.stamp_ns, now, allow_equal=True)
         if reason:
             self._reject(reason)
             return
+        if bound.bind(writer):
+            self.get_logger().info(f"references from {bound.describe(writer)}; other writers are refused")
         self.references[ref.stamp_ns] = ref
         while len(self.references) > MAX_PENDING:
             self.references.popitem(last=False)
@@ -146,7 +164,7 @@ class ControllerNode(Node):
         start = time.perf_counter_ns()
         out = self.supervisor.step(y, ref)
         compute_us = (time.perf_counter_ns() - start) * 1e-3
-        self.pub_command.publish(messages.command_msg(out.command, y.stamp_ns))
+        self.pub_command.publish(messages.command_msg(out.command, y.stamp_ns, self.writer))
         self.answered_ns = y.stamp_ns
         for stamp in [s for s in self.pending if s <= y.stamp_ns]:
             del self.pending[stamp]
@@ -155,7 +173,9 @@ class ControllerNode(Node):
             "infeasible": out.infeasible, "fallback": out.fallback, "slack_active": out.slack_active,
             "locked": self.supervisor.locked,
             "blending": self.supervisor.blending, "stall_guard": self.supervisor.guarding, "switches": self.switches,
-            "rejected_inputs": self.rejected,
+            "rejected_inputs": self.rejected, "command_writer": self.writer,
+            "reference_writer": self.reference_writer.writer or "",
+            "foreign_references": self.reference_writer.binding.foreign_total,
         }, level=1 if out.infeasible or out.fallback else 0))
 
 

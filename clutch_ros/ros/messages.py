@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import secrets
 import time
 from collections.abc import Mapping
 
@@ -86,17 +87,31 @@ def measurement(msg: JointState) -> tuple[Measurement | None, str]:
     return y, ""
 
 
-def command_msg(command: Command, stamp: int) -> JointState:
+def writer_id(node: object) -> str:
+    """A writer identity for the messages a node publishes: ``"<node>#<nonce>"``, fresh in every process.
+
+    The plant and the controller bind to the identity of the first valid message
+    on a topic (:class:`clutch_ros.control.failsafe.WriterBinding`); it travels in
+    the ``frame_id`` of the header. rclpy 7.1 (Jazzy) gives no publisher GID with
+    a message, so the identity is the one its writer claims: it keeps a second
+    clutch_ros node apart, not a writer that copies it (docs/interface.md, security).
+    """
+    return f"{node.get_fully_qualified_name()}#{secrets.token_hex(8)}"  # type: ignore[attr-defined]
+
+
+def command_msg(command: Command, stamp: int, writer: str = "") -> JointState:
     msg = JointState()
     msg.header.stamp = time_msg(stamp)
+    msg.header.frame_id = writer
     msg.name = ["clutch", "engine"]
     msg.effort = [command.clutch_torque, command.engine_torque]
     return msg
 
 
-def reference_msg(ref: ReferenceSample) -> JointState:
+def reference_msg(ref: ReferenceSample, writer: str = "") -> JointState:
     msg = JointState()
     msg.header.stamp = time_msg(ref.stamp_ns)
+    msg.header.frame_id = writer
     msg.name = list(REFERENCE_FIELDS)
     msg.position = [ref.r, ref.r_d1, ref.r_d2, ref.r_d3, ref.engine_launch_speed, ref.pedal]
     return msg

@@ -16,12 +16,13 @@ from std_srvs.srv import Trigger
 
 from clutch_ros.analysis.configuration import NODE_PARAMETERS
 from clutch_ros.analysis.sim import StepDisturbance
-from clutch_ros.control.failsafe import CommandGuard
+from clutch_ros.control.failsafe import FOREIGN_WRITER, CommandGuard
 from clutch_ros.core.params import DrivelineParams, PlantNodeParams
 from clutch_ros.plant.driveline import Driveline, open_loop_profile
 from clutch_ros.ros import messages
 from clutch_ros.ros.ros_params import ParameterSet, check_parameter_names
 from clutch_ros.ros.runner import Waiter, lower_priority, raise_priority, released_on_failure, run_node
+from clutch_ros.ros.writers import BoundWriter
 
 OPEN_LOOP_PACE = 0.1
 """Wall time per sample of an open-loop lock-step run, as a fraction of the sample time."""
@@ -60,6 +61,8 @@ class PlantNode(Node):
         # rather than reading every status sample.
         self.pub_launch = self.create_publisher(messages.DiagnosticArray, "/driveline/launch", messages.LATCHED_QOS)
         self.create_subscription(JointState, "/clutch/command", self._on_command, messages.DATA_QOS)
+        # The plant obeys one controller: the writer of the first valid command of a launch.
+        self.command_writer = BoundWriter(self, "/clutch/command")
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.launch = 0
         self.controlled = False
@@ -81,6 +84,9 @@ class PlantNode(Node):
     def _on_command(self, msg: JointState, info: Mapping[str, int]) -> None:
         now = time.monotonic_ns()
         stamp = messages.stamp_ns(msg.header.stamp)
+        writer = msg.header.frame_id
+        if not self._from_bound_writer(writer, now):
+            return
         # Lock-step acts only on the command for the current sample; real time
         # holds a command for at most the time-out.
         lockstep = self.settings.values.mode == "lockstep"
@@ -94,12 +100,38 @@ class PlantNode(Node):
         if reason:
             self.get_logger().warning(f"rejected command: {reason} ({self.guard.rejected_total} so far)",
                                       throttle_duration_sec=1.0)
+        elif self.command_writer.bind(writer):
+            self.get_logger().info(f"commands from {self.command_writer.describe(writer)} "
+                                   f"at t = {self.stamp_ns * 1e-9:.2f} s; other writers are refused")
+
+    def _from_bound_writer(self, writer: str, now: int) -> bool:
+        """Whether a command of ``writer`` may be offered; counts and logs it as foreign otherwise.
+
+        The binding moves to another writer only once the bound one has left the
+        graph or the fail-safe has tripped with its commands stale.
+        """
+        bound = self.command_writer
+        if not bound.binding.is_foreign(writer):
+            return True
+        stopped = self.guard.failsafe and self.guard.stale(now)
+        if stopped or bound.left():
+            why = "the fail-safe has tripped" if stopped else "it has left the graph"
+            self.get_logger().warning(f"writer {bound.describe(bound.writer)} no longer bound: {why}")
+            bound.release()
+            return True
+        bound.binding.refuse(writer)
+        self.guard.rejected[FOREIGN_WRITER] += 1
+        self.get_logger().warning(f"rejected command from {bound.describe(writer)}: the plant obeys "
+                                  f"{bound.describe(bound.writer)} ({bound.binding.foreign_total} foreign so far)",
+                                  throttle_duration_sec=1.0)
+        return False
 
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self.offset_ns = self.stamp_ns + self.dt_ns
         self.plant = Driveline(self.physics.values)
         self.sample = self.plant.reset()
         self.guard.reset()
+        self.command_writer.release()
         self.controlled = False
         self.launch += 1
         self.get_logger().info(f"launch {self.launch} starts at t = {self.stamp_ns * 1e-9:.2f} s")
@@ -142,7 +174,9 @@ class PlantNode(Node):
             "failsafe_events": guard.failsafe_events, "rejected_commands": guard.rejected_total,
             "clutch_capacity": s.clutch_capacity, "clutch_demand": s.clutch_demand, "launch": self.launch,
             "missed_deadlines": self.missed_deadlines, "deadline_error_us": self.deadline_error_us,
-            "round_trip_us": self.round_trip_us,
+            "round_trip_us": self.round_trip_us, "command_writer": self.command_writer.writer or "",
+            "foreign_commands": self.command_writer.binding.foreign_total,
+            "foreign_writers": ",".join(self.command_writer.binding.foreign_writers()),
         }, level=1 if guard.failsafe or s.stalled else 0,
             message="fail-safe: clutch opening" if guard.failsafe else ("engine stalled" if s.stalled else "")))
 
@@ -283,7 +317,8 @@ def _body(node: PlantNode, executor: Waiter) -> int:
     lower_priority()
     node.get_logger().info(f"finished at t = {node.stamp_ns * 1e-9:.2f} s after {wall:.2f} s wall clock "
                            f"({node.stamp_ns * 1e-9 / max(wall, 1e-9):.1f}x real time); "
-                           f"{node.guard.rejected_total} rejected commands, "
+                           f"{node.guard.rejected_total} rejected commands "
+                           f"({node.command_writer.binding.foreign_total} from foreign writers), "
                            f"{node.guard.failsafe_events} fail-safe events")
     # Deliver what is still queued: every reliable subscriber (the recorder above all)
     # acknowledges the last samples before this process takes its history with it.

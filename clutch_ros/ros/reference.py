@@ -44,6 +44,7 @@ class ReferenceNode(Node):
         self.last_clock_ns: int | None = None
         self.sent: dict[int, ReferenceSample] = {}
         self._rebuild()
+        self.writer = messages.writer_id(self)
         self.pub = self.create_publisher(JointState, "/driveline/reference", messages.DATA_QOS)
         self.create_subscription(Clock, "/clock", self._on_clock, messages.DATA_QOS)
         self.create_subscription(Float64, "/driver/pedal", self._on_pedal, messages.DATA_QOS)
@@ -90,7 +91,7 @@ class ReferenceNode(Node):
                 self.last_ns = stamp
             elif not (again and stamp in self.sent):
                 continue
-            self.pub.publish(messages.reference_msg(self.sent[stamp]))
+            self.pub.publish(messages.reference_msg(self.sent[stamp], self.writer))
         for old in [k for k in self.sent if k < now]:
             del self.sent[old]
 
