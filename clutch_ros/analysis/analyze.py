@@ -111,6 +111,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"clutch_ros analyze: {exc}", file=sys.stderr)
             failed = True
             continue
+        from clutch_ros.analysis.metrics import foreign_warning
+
+        if foreign_warning(trace):
+            print(f"clutch_ros analyze: {path}: {foreign_warning(trace)}", file=sys.stderr)
         if trace.metadata.get("truncated"):
             print(f"clutch_ros analyze: {path}: analysing a truncated bag ({trace.metadata['problem']})",
                   file=sys.stderr)

@@ -230,6 +230,27 @@ def _count(trace: Any, name: str) -> int:
     return int(np.count_nonzero(np.asarray(value, dtype=bool)))
 
 
+def foreign_commands(trace: Any) -> int | None:
+    """Commands the plant refused because they came from a writer other than the controller it obeyed.
+
+    Read from the plant's status in a recorded launch (``metadata['foreign_commands']``
+    of :func:`clutch_ros.bag.load_trace`); None for a run without a plant node (headless).
+    """
+    found = (getattr(trace, "metadata", None) or {}).get("foreign_commands")
+    return int(found["count"]) if isinstance(found, Mapping) and "count" in found else None
+
+
+def foreign_warning(trace: Any) -> str:
+    """A one-line warning naming the foreign writers of a recorded launch, or ``""`` when there were none."""
+    found = (getattr(trace, "metadata", None) or {}).get("foreign_commands")
+    count = foreign_commands(trace)
+    if not count:
+        return ""
+    writers = ", ".join(found.get("writers") or []) or "unnamed writers"
+    return (f"warning: the plant rejected {count} commands from a second writer on /clutch/command ({writers}); "
+            "it obeyed only the controller it was bound to")
+
+
 def _rms(values: NDArray[np.float64]) -> float | None:
     return float(np.sqrt(np.mean(values**2))) if values.size else None
 
@@ -380,6 +401,7 @@ def launch_metrics(trace: Any, *, lock_band: float | None = None, stall_speed: f
         "engine_floor_violation_s": floor_time,
         "engine_floor_violation_max_rpm": floor_rpm,
         "slack_active_steps": _count(trace, "slack_active"),
+        "foreign_commands": foreign_commands(trace),
         "stall_margin_rpm": (min_engine - stall) / RPM,
         "final_slip_rpm": float(slip[-1] / RPM),
         "lockup_engine_rpm": lock_engine,

@@ -14,7 +14,7 @@ from __future__ import annotations
 import struct
 from typing import Any
 
-__all__ = ["CdrError", "joint_state", "vector_stamped", "diagnostic_array", "clock"]
+__all__ = ["CdrError", "joint_state", "frame_id", "vector_stamped", "diagnostic_array", "clock"]
 
 
 class CdrError(ValueError):
@@ -85,6 +85,13 @@ def joint_state(data: bytes) -> tuple[int, list[str], tuple[float, ...], tuple[f
     c = _Cursor(data)
     stamp = c.header()
     return stamp, c.strings(), c.doubles(), c.doubles(), c.doubles()
+
+
+def frame_id(data: bytes) -> str:
+    """The ``frame_id`` of a message that begins with a ``std_msgs/Header``."""
+    c = _Cursor(data)
+    c.stamp()
+    return c.string()
 
 
 def vector_stamped(data: bytes) -> tuple[int, float]:

@@ -5,7 +5,10 @@
 stamp: the command, the controller status, the plant status and the vehicle
 topics by equal stamp, the reference by the latest stamp at or before the
 sample (it may come at its own rate). Joints, reference fields and status keys
-are looked up by name.
+are looked up by name. Where several writers published a command or a
+reference for one stamp, the one kept is the writer's the plant (commands) or
+the controller (references) named in its status as the one it obeyed
+(``command_writer``, ``reference_writer``; docs/interface.md).
 
 :func:`write_trace` is the inverse: it serializes a trace into the same
 topics, so the analysis can be tested on runs with known answers and the
@@ -275,6 +278,39 @@ def _named(names: Sequence[str], values: Sequence[float], wanted: Sequence[str])
     return out
 
 
+def _bound(entries: Mapping[int, list[tuple[str, Any]]], writers: Callable[[int], Sequence[str]]) -> dict[int, Any]:
+    """Per stamp, the value of the first writer in ``writers(stamp)`` that published one, else the last to arrive."""
+    chosen = {}
+    for ns, values in entries.items():
+        value = values[-1][1]
+        if len(values) > 1:
+            by_writer = {writer: v for writer, v in values}
+            value = next((by_writer[w] for w in writers(ns) if w in by_writer), value)
+        chosen[ns] = value
+    return chosen
+
+
+def _bound_writers(statuses: Mapping[int, Mapping[str, str]], key: str) -> Callable[[int], list[str]]:
+    """The writers ``statuses`` name under ``key`` at the stamp after and at a stamp, then the latest before."""
+    stamps = np.array(sorted(statuses), dtype=np.int64)
+
+    def writers(ns: int) -> list[str]:
+        k = int(np.searchsorted(stamps, ns, side="right"))
+        around = [statuses[int(s)].get(key, "") for s in stamps[max(k - 1, 0):k + 1][::-1]]
+        return [w for w in around if w]
+
+    return writers
+
+
+def _foreign(statuses: Mapping[int, Mapping[str, str]], count: str, names: str) -> dict[str, Any] | None:
+    """The largest count of foreign messages and every foreign writer a node's statuses report, if they report any."""
+    reported = [v for v in statuses.values() if count in v]
+    if not reported:
+        return None
+    writers = sorted({w for v in reported for w in v.get(names, "").split(",") if w})
+    return {"count": max(max(_integer(v[count]), 0) for v in reported), "writers": writers}
+
+
 def load_trace(source: str | Path | BagReader, *, require: Sequence[str] = (STATE_TOPIC,),
                lock_band: float | None = None) -> RunTrace:
     """The launch recorded in a bag as a :class:`RunTrace` at the joint-state stamps.
@@ -293,22 +329,24 @@ def load_trace(source: str | Path | BagReader, *, require: Sequence[str] = (STAT
         raise MissingTopicError(reader.path, missing, [t for t, s in topics.items() if s.message_count])
 
     state: dict[int, list[float]] = {}
-    command: dict[int, list[float]] = {}
-    reference: dict[int, list[float]] = {}
+    commands_by_writer: dict[int, list[tuple[str, list[float]]]] = {}
+    references_by_writer: dict[int, list[tuple[str, list[float]]]] = {}
     twist: dict[int, float] = {}
     accel: dict[int, float] = {}
-    plant: dict[int, dict[str, str]] = {}
-    controller: dict[int, dict[str, str]] = {}
+    plant: Any = {}
+    controller: Any = {}
     wanted = [STATE_TOPIC, COMMAND_TOPIC, REFERENCE_TOPIC, "/vehicle/twist", "/vehicle/accel",
               "/driveline/status", "/controller/status"]
     for name, ns, content in _contents(reader, wanted):
         if name == STATE_TOPIC:
-            names, _, velocity, effort = content
+            names, _, velocity, effort, _ = content
             state[ns] = _named(names, velocity, JOINTS) + _named(names, effort, JOINTS)
         elif name == COMMAND_TOPIC:
-            command[ns] = _named(content[0], content[3], ("clutch", "engine"))
+            commands_by_writer.setdefault(ns, []).append(
+                (content[4], _named(content[0], content[3], ("clutch", "engine"))))
         elif name == REFERENCE_TOPIC:
-            reference[ns] = _named(content[0], content[1], REFERENCE_FIELDS)
+            references_by_writer.setdefault(ns, []).append(
+                (content[4], _named(content[0], content[1], REFERENCE_FIELDS)))
         elif name == "/vehicle/twist":
             twist[ns] = content
         elif name == "/vehicle/accel":
@@ -317,8 +355,15 @@ def load_trace(source: str | Path | BagReader, *, require: Sequence[str] = (STAT
             wanted_status = "plant" if name == "/driveline/status" else "controller"
             values = next((v for status, v in content if status == wanted_status), None)
             if values is not None:
-                (plant if name == "/driveline/status" else controller)[ns] = values
+                (plant if name == "/driveline/status" else controller).setdefault(ns, []).append(values)
 
+    # Of what several writers sent for one stamp, keep the bound writer's (see the module docstring).
+    plant = {ns: values[-1] for ns, values in plant.items()}
+    obeyed = _bound_writers(plant, "command_writer")
+    command = _bound(commands_by_writer, obeyed)
+    controller = _bound({ns: [(v.get("command_writer", ""), v) for v in values] for ns, values in controller.items()},
+                        obeyed)
+    reference = _bound(references_by_writer, _bound_writers(controller, "reference_writer"))
     stamps = np.array(sorted(state), dtype=np.int64)
     n = stamps.size
     columns = np.array([state[s] for s in stamps], dtype=float).reshape(n, 6)
@@ -344,6 +389,11 @@ def load_trace(source: str | Path | BagReader, *, require: Sequence[str] = (STAT
     for record_name, record in reader.metadata.items():
         if record_name != "rosbag2":
             metadata[record_name] = parse_record(record)
+    for key, statuses, count, names in (("foreign_commands", plant, "foreign_commands", "foreign_writers"),
+                                        ("foreign_references", controller, "foreign_references", "")):
+        found = _foreign(statuses, count, names)
+        if found is not None:
+            metadata[key] = found
     band = lock_band if lock_band is not None else _lock_band(metadata)
     return RunTrace(
         time=stamps * 1e-9,
@@ -363,6 +413,9 @@ def load_trace(source: str | Path | BagReader, *, require: Sequence[str] = (STAT
         strategy=exact(controller, lambda v: v.get("strategy", ""), "", object),
         metadata=metadata, lock_band=band)
 
+
+_WRITTEN_BY_ONE = (COMMAND_TOPIC, REFERENCE_TOPIC)
+"""Topics whose messages name their writer in the header's ``frame_id`` (the plant and the controller obey one)."""
 
 _FAST = {
     "sensor_msgs/msg/JointState": "joint_state",
@@ -384,7 +437,8 @@ def _contents(reader: BagReader, topics: Sequence[str]) -> Iterator[tuple[str, i
         try:
             if kind == "joint_state":
                 ns, names, position, velocity, effort = cdr.joint_state(message.data)
-                yield message.topic, ns, (names, position, velocity, effort)
+                writer = cdr.frame_id(message.data) if message.topic in _WRITTEN_BY_ONE else ""
+                yield message.topic, ns, (names, position, velocity, effort, writer)
             elif kind == "vector":
                 yield (message.topic, *cdr.vector_stamped(message.data))
             elif kind == "diagnostic":
@@ -405,7 +459,7 @@ def _generic(reader: BagReader, message: Any) -> tuple[int, Any]:
         return ns, float(msg.twist.linear.x)
     if hasattr(msg, "accel"):
         return ns, float(msg.accel.linear.x)
-    return ns, (list(msg.name), list(msg.position), list(msg.velocity), list(msg.effort))
+    return ns, (list(msg.name), list(msg.position), list(msg.velocity), list(msg.effort), msg.header.frame_id)
 
 
 def _lock_band(metadata: Mapping[str, Any]) -> float:
