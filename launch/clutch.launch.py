@@ -9,6 +9,7 @@ controller and reference stop, then the recorder, and the bag is analysed
 import datetime
 import json
 import os
+import pathlib
 import signal
 import sys
 
@@ -19,6 +20,7 @@ from launch.actions import (
     LogInfo,
     OpaqueFunction,
     RegisterEventHandler,
+    SetEnvironmentVariable,
     TimerAction,
 )
 from launch.event_handlers import OnProcessExit
@@ -31,7 +33,7 @@ from launch_ros.actions import Node
 from clutch_ros import __version__
 from clutch_ros.control.base import strategy_names
 from clutch_ros.core.params import RPM
-from clutch_ros.ros.launcher import LOCKSTEP_COMMAND_TIMEOUT
+from clutch_ros.ros.launcher import LOCKSTEP_COMMAND_TIMEOUT, check_domain, enclave, secure_environment
 from launch import LaunchDescription
 
 ARGUMENTS = {
@@ -44,11 +46,24 @@ ARGUMENTS = {
     "plant": ("reduced", "reduced | extended"),
     "mode": ("lockstep", "lockstep | realtime"),
     "params_file": ("", "ROS parameter file passed to every node"),
+    "free_domain": ("false", "true: when ROS_DOMAIN_ID already holds clutch_ros nodes or writers of the launch's "
+                             "topics, run on a free domain instead of refusing"),
+    "keystore": ("", "SROS2 keystore: each node runs under its enclave /clutch_ros/<node>, security enforced"),
 }
 
 
 def _nodes(context):
     value = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
+    # The same domain check as 'clutch_ros launch', before any node starts.
+    env = dict(os.environ)
+    if value["keystore"]:
+        env = secure_environment(env, pathlib.Path(value["keystore"]))
+    refused = check_domain(env, free_domain=value["free_domain"].lower() == "true",
+                           free_hint="free_domain:=true", prefix="clutch.launch.py")
+    if refused:
+        raise RuntimeError(f"clutch.launch.py: {refused}")
+    environment = [SetEnvironmentVariable(k, v) for k, v in env.items() if os.environ.get(k) != v]
+    secured = bool(value["keystore"])
     controller = value["controller"]
     open_loop = controller == "open_loop"
     bag = value["bag"] or os.path.join(
@@ -69,13 +84,14 @@ def _nodes(context):
                   "plant": value["plant"], "mode": value["mode"], "engine_rpm": engine_rpm,
                   "params_files": files, "version": __version__}
     recorder = Node(package="clutch_ros", executable="recorder", name="recorder", output="screen",
+                    **_secure(secured, "recorder"),
                     parameters=files + [{"bag": bag, "run_config": json.dumps(run_config)}])
     reference = Node(package="clutch_ros", executable="reference", name="reference", output="screen",
-                     parameters=files)
+                     **_secure(secured, "reference"), parameters=files)
     control = Node(package="clutch_ros", executable="controller", name="controller", output="screen",
-                   parameters=files + [{"strategy": controller}])
+                   **_secure(secured, "controller"), parameters=files + [{"strategy": controller}])
     plant = Node(package="clutch_ros", executable="plant", name="plant", output="screen",
-                 parameters=files + [plant_params])
+                 **_secure(secured, "plant"), parameters=files + [plant_params])
 
     def interrupt(action):
         return EmitEvent(event=SignalProcess(signal_number=signal.SIGINT, process_matcher=matches_action(action)))
@@ -85,7 +101,7 @@ def _nodes(context):
     analyze = ExecuteProcess(cmd=[sys.executable, "-m", "clutch_ros", "analyze", bag,
                                   "--plot", os.path.join(bag, "launch.png")], output="screen")
     nodes = [recorder, reference] if open_loop else [recorder, reference, control]
-    return nodes + [
+    return environment + nodes + [
         TimerAction(period=2.0, actions=[plant]),
         RegisterEventHandler(OnProcessExit(target_action=plant, on_exit=[
             LogInfo(msg="launch finished; stopping the nodes"),
@@ -95,6 +111,11 @@ def _nodes(context):
         RegisterEventHandler(OnProcessExit(target_action=recorder, on_exit=[analyze])),
         RegisterEventHandler(OnProcessExit(target_action=analyze, on_exit=[EmitEvent(event=Shutdown())])),
     ]
+
+
+def _secure(secured: bool, name: str) -> dict:
+    """The enclave of node ``name`` as a ROS argument when a keystore is given."""
+    return {"ros_arguments": ["--enclave", enclave(name)]} if secured else {}
 
 
 def generate_launch_description():

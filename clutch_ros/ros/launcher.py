@@ -29,6 +29,7 @@ from clutch_ros.analysis.configuration import check_duration, check_params_files
 from clutch_ros.control.base import strategy_names
 from clutch_ros.core.params import RPM, ParameterError
 from clutch_ros.core.topics import TOPICS
+from clutch_ros.ros.domain_check import OCCUPIED, Occupant, refusal
 
 NODE_ORDER = ("recorder", "reference", "controller", "plant")
 """Start order; the stop order is the reverse, with the plant ending by itself."""
@@ -60,6 +61,12 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--json", action="store_true", help="print the metrics as JSON instead of a table")
     parser.add_argument("--timeout", type=float, default=0.0,
                         help="wall-clock limit for the whole launch in s (default: 60 s plus 4x the duration)")
+    parser.add_argument("--free-domain", action="store_true",
+                        help="when the ROS domain already holds clutch_ros nodes or writers of the launch's topics, "
+                             "run on a free domain instead of refusing")
+    parser.add_argument("--keystore", type=Path,
+                        help="SROS2 keystore: each node runs under its enclave /clutch_ros/<node>, security "
+                             "enforced (needs a middleware built with DDS security; docs/interface.md)")
     return parser
 
 
@@ -105,7 +112,77 @@ def node_arguments(args: argparse.Namespace, bag: Path, config: dict[str, object
     }
     if open_loop:
         del commands["controller"]
-    return {name: [name, "--ros-args", *common, *extra] for name, extra in commands.items()}
+    secured = getattr(args, "keystore", None) is not None
+    return {name: [name, "--ros-args", *(["--enclave", enclave(name)] if secured else []), *common, *extra]
+            for name, extra in commands.items()}
+
+
+ENCLAVE_ROOT = "/clutch_ros"
+"""Root of the launch's SROS2 enclaves: ``/clutch_ros/<node>``, and ``/clutch_ros/launcher`` for the probes."""
+
+
+def enclave(name: str) -> str:
+    return f"{ENCLAVE_ROOT}/{name}"
+
+
+def secure_environment(env: dict[str, str], keystore: Path) -> dict[str, str]:
+    """``env`` with SROS2 enforced from ``keystore`` (the enclaves are given to each node as a ROS argument)."""
+    return {**env, "ROS_SECURITY_KEYSTORE": str(keystore.resolve()), "ROS_SECURITY_ENABLE": "true",
+            "ROS_SECURITY_STRATEGY": "Enforce"}
+
+
+def probe_environment(env: dict[str, str]) -> dict[str, str]:
+    """The environment of the launcher's own probes: the nodes', under the launcher's enclave when secured."""
+    if env.get("ROS_SECURITY_ENABLE") == "true":
+        return {**env, "ROS_SECURITY_ENCLAVE_OVERRIDE": enclave("launcher")}
+    return env
+
+
+FREE_DOMAIN_TRIES = 8
+"""Domains ``--free-domain`` tries before it gives up."""
+
+
+def domain_occupants(env: dict[str, str], domain: int | None = None) -> list[Occupant]:
+    """What the domain of ``env`` (or ``domain``) holds that a launch would meet, seen by a probe process.
+
+    Raises :class:`LaunchError` when the probe itself fails (its message says why).
+    """
+    argv = [sys.executable, "-m", "clutch_ros.ros.domain_check"] + ([] if domain is None else ["--domain", str(domain)])
+    done = subprocess.run(argv, env=probe_environment(env), capture_output=True, timeout=60.0)
+    if done.returncode not in (0, OCCUPIED):
+        text = done.stderr.decode(errors="replace").strip().splitlines()
+        raise LaunchError("the domain check could not join the ROS graph: " + (text[-1] if text else
+                                                                                 f"exit code {done.returncode}"))
+    found = json.loads(done.stdout.decode().strip().splitlines()[-1])
+    return [Occupant(o["node"], tuple(o["topics"])) for o in found["occupants"]]
+
+
+def check_domain(env: dict[str, str], *, free_domain: bool, free_hint: str = "clutch_ros launch --free-domain",
+                 prefix: str = "clutch_ros launch") -> str:
+    """Check the domain a launch is to run on before any node starts; ``""`` if it may, else why not.
+
+    With ``free_domain``, an occupied domain is traded for a free one (``env`` is
+    updated and a line says which); without, the refusal names the occupants.
+    """
+    domain = env.get("ROS_DOMAIN_ID", "0")
+    occupants = domain_occupants(env)
+    if not occupants:
+        return ""
+    if not free_domain:
+        return refusal(domain, occupants, free_hint=free_hint)
+    tried = {domain}
+    for _ in range(FREE_DOMAIN_TRIES):
+        candidate = str(random.randint(30, 101))
+        if candidate in tried:
+            continue
+        tried.add(candidate)
+        if not domain_occupants(env, int(candidate)):
+            env["ROS_DOMAIN_ID"] = candidate
+            print(f"{prefix}: domain {domain} is in use ({'; '.join(o.describe() for o in occupants)}); "
+                  f"running on domain {candidate}", file=sys.stderr)
+            return ""
+    others = ", ".join(sorted(tried - {domain}))
+    return refusal(domain, occupants, free_hint=free_hint) + f" No free domain among {others}."
 
 
 class Stack:
@@ -207,6 +284,15 @@ def run(args: argparse.Namespace) -> int:
               "mode": args.mode, "engine_rpm": args.engine_rpm, "params_files": [str(p) for p in args.params_file],
               "version": __version__}
     env = _ros_environment()
+    if args.keystore is not None:
+        env = secure_environment(env, args.keystore)
+    try:
+        refused = check_domain(env, free_domain=args.free_domain)
+    except LaunchError as exc:
+        refused = str(exc)
+    if refused:
+        print(f"clutch_ros launch: {refused}", file=sys.stderr)
+        return 2
     log_dir = Path(tempfile.mkdtemp(prefix="clutch_ros_launch_"))  # moved to <bag>/logs when the command ends
     env.setdefault("ROS_LOG_DIR", str(log_dir / "ros"))
     commands = node_arguments(args, bag, config)
@@ -236,7 +322,7 @@ def _run(args: argparse.Namespace, bag: Path, commands: dict[str, list[str]], st
         others = [n for n in NODE_ORDER if n in commands and n != "plant"]
         for name in others:
             stack.start(name, commands[name])
-        wait_for_graph(env, others, stack, timeout=60.0)
+        wait_for_graph(probe_environment(env), others, stack, timeout=60.0)
         wait_for_log(stack, "recorder", "ready:", timeout=60.0)
         stack.start("plant", commands["plant"])
         plant = stack.procs["plant"]
@@ -273,7 +359,7 @@ def _run(args: argparse.Namespace, bag: Path, commands: dict[str, list[str]], st
 def report(bag: Path, args: argparse.Namespace, wall: float) -> int:
     """Metrics table (or JSON) and figure of the bag just written."""
     from clutch_ros.analysis.analyze import load_trace_or_exit
-    from clutch_ros.analysis.metrics import format_metrics_table, launch_metrics
+    from clutch_ros.analysis.metrics import foreign_warning, format_metrics_table, launch_metrics
 
     if args.controller == "open_loop":
         # No controller ran, so there are no commands to require.
@@ -290,6 +376,8 @@ def report(bag: Path, args: argparse.Namespace, wall: float) -> int:
             return 1
     metrics = launch_metrics(trace)
     metrics["wall_time_s"] = round(wall, 2)
+    if foreign_warning(trace):
+        print(f"clutch_ros launch: {foreign_warning(trace)}", file=sys.stderr)
     if args.json:
         print(json.dumps(metrics))
     else:
