@@ -2,18 +2,22 @@
 
 from __future__ import annotations
 
+import json
 import sys
 import time
 from collections import OrderedDict
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
 from clutch_ros.analysis.configuration import NODE_PARAMETERS
-from clutch_ros.control.base import Controller, UnknownStrategyError, make_controller
+from clutch_ros.control.base import STRATEGIES, Controller, UnknownStrategyError, make_controller
 from clutch_ros.control.failsafe import StampFilter
+from clutch_ros.control.loader import BuildResult, StrategyLoader, preload
 from clutch_ros.control.pi import PiParams
 from clutch_ros.control.supervisor import ControllerParams, Supervisor, controller_options
 from clutch_ros.core.params import DrivelineParams, ParameterError
@@ -25,12 +29,24 @@ from clutch_ros.ros.writers import BoundWriter
 
 MAX_PENDING = 200
 
+STRATEGY_FILES = {"pwlq": "pwlq_gains_file", "pwlq_paper": "pwlq_gains_file", "pwlq_integral": "pwlq_gains_file",
+                  "empc": "empc_file"}
+"""The parameter naming each strategy's file."""
+STRATEGY_FIELDS = ("strategy", "pwlq_gains_file", "empc_file")
+"""What a failed build sets back to the running strategy's values."""
+
 REFERENCE_SILENCE_NS = 1_000_000_000
 """Wall time without a reference from the bound writer after which another writer's references are taken."""
 
 
 class ControllerNode(Node):
-    """Runs the selected strategy behind the Supervisor; ``strategy`` can be switched live."""
+    """Runs the selected strategy behind the Supervisor; ``strategy`` can be switched live.
+
+    A switch is built and warmed up by a :class:`~clutch_ros.control.loader.StrategyLoader`
+    while the running strategy keeps answering; the set-parameters call checks only what is
+    quick to check (the name, the file) and returns. The new strategy takes over between two
+    samples once it is ready; a build that fails is logged and the parameters are set back.
+    """
 
     @released_on_failure
     def __init__(self, **node_options: Any) -> None:
@@ -41,7 +57,13 @@ class ControllerNode(Node):
                                      on_change=self._changed)
         self.pi_params = ParameterSet(self, PiParams, group=pi, on_change=self._pi_changed)
         check_parameter_names(self)
-        self._candidate: Controller | None = None
+        self.loader = StrategyLoader()
+        # Every strategy's module, imported before the node spins: a live switch then only unpickles.
+        preload_s = preload()
+        self._request: tuple[ControllerParams, set[str], ControllerParams] | None = None
+        self._before_request: ControllerParams | None = None
+        self._reverting = False
+        self.last_input: tuple[Measurement, ReferenceSample] | None = None
         try:
             controller = self._build(self.settings.values)
         except (UnknownStrategyError, ParameterError, OSError, ValueError, ImportError) as exc:
@@ -66,7 +88,14 @@ class ControllerNode(Node):
         # The controller follows one reference: the writer of the first valid reference.
         self.reference_writer = BoundWriter(self, "/driveline/reference")
         self.create_subscription(messages.DiagnosticArray, "/driveline/launch", self._on_launch, messages.LATCHED_QOS)
-        self.get_logger().info(f"strategy {self.strategy!r}")
+        self.create_timer(0.1, self._take_switch)
+        self.get_logger().info(f"strategy {self.strategy!r} (strategy modules imported in {preload_s:.1f} s)")
+
+    def destroy_node(self) -> None:
+        loader = getattr(self, "loader", None)  # absent when the constructor failed early
+        if loader is not None:
+            loader.cancel()  # ends the child process of a build still running
+        super().destroy_node()
 
     # -- strategy switching ----------------------------------------------------------
     def _build(self, values: ControllerParams, pi: PiParams | None = None) -> Controller:
@@ -81,30 +110,80 @@ class ControllerNode(Node):
             self.get_logger().info(f"PI retuned ({', '.join(sorted(changed))})")
 
     def _check(self, values: ControllerParams, changed: set[str]) -> None:
-        """Build the new controller while validating, so a failure becomes the refusal's reason."""
-        self._candidate = None
-        files = {"pwlq_gains_file"} if values.strategy.startswith("pwlq") else (
-            {"empc_file"} if values.strategy == "empc" else set())
-        if values.strategy != self.strategy or changed & files:
+        """Check what is quick to check of a new strategy (its name, its file); the build runs elsewhere."""
+        self._request = None
+        if self._reverting:
+            return
+        file_field = STRATEGY_FILES.get(values.strategy)
+        if values.strategy != self.strategy or (file_field is not None and file_field in changed):
+            if values.strategy not in STRATEGIES:
+                raise UnknownStrategyError(values.strategy)
             try:
-                self._candidate = self._build(values)
-            except UnknownStrategyError:
-                raise
-            except (OSError, ValueError, ImportError) as exc:
+                _check_strategy_file(getattr(values, file_field) if file_field else "")
+            except (OSError, ValueError) as exc:
                 raise ValueError(f"strategy {values.strategy!r} cannot start, keeping {self.strategy!r}: "
                                  f"{exc}") from exc
+            self._request = (values, changed, self.settings.values)
+        elif self.loader.pending and "strategy" in changed:
+            # back to the running strategy: the pending build is dropped
+            self._request = (values, set(), self.settings.values)
 
     def _changed(self, values: ControllerParams, changed: set[str]) -> None:
         self.supervisor.params = values
-        if self._candidate is not None:
-            previous = self.strategy
-            self.supervisor.switch(self._candidate)
-            self._candidate = None
-            self.strategy = values.strategy
-            self.switches += 1
-            what = f"from {previous!r} to {self.strategy!r}" if previous != self.strategy else \
-                f"{self.strategy!r} reloaded"
-            self.get_logger().info(f"strategy switched {what} at t = {max(self.answered_ns, 0) * 1e-9:.2f} s")
+        if self._request is None:
+            return
+        _, requested, before = self._request
+        self._request = None
+        if not requested:
+            self.get_logger().info(f"pending switch to {self.loader.pending!r} dropped; keeping {self.strategy!r}")
+            self.loader.cancel()
+            self._before_request = None
+            return
+        if self._before_request is None:
+            self._before_request = before  # the values the running strategy was built from
+        self.loader.start(values.strategy, self.physics.values, controller_options(values.strategy, values),
+                          warm_input=self.last_input)
+        self.get_logger().info(f"strategy {values.strategy!r} requested: building it, {self.strategy!r} keeps "
+                               "control until it is ready")
+
+    def _take_switch(self) -> None:
+        """Hand over to a strategy the loader has finished building (between two samples)."""
+        result = self.loader.poll()
+        if result is None:
+            return
+        if result.controller is None:
+            self._refuse_late(result)
+            return
+        previous = self.strategy
+        self.supervisor.switch(result.controller)
+        self.strategy = result.strategy
+        self.switches += 1
+        self._before_request = None
+        what = f"from {previous!r} to {self.strategy!r}" if previous != self.strategy else \
+            f"{self.strategy!r} reloaded"
+        self.get_logger().info(f"strategy switched {what} at t = {max(self.answered_ns, 0) * 1e-9:.2f} s "
+                               f"(built in {result.build_s:.2f} s)")
+
+    def _refuse_late(self, result: BuildResult) -> None:
+        """A build that failed: log why and set the parameters back to the running strategy's."""
+        self.get_logger().error(f"strategy {result.strategy!r} cannot start, keeping {self.strategy!r}: "
+                                f"{result.error}")
+        before, self._before_request = self._before_request, None
+        if before is None:
+            return
+        current = self.settings.values
+        restore = [Parameter(name, value=getattr(before, name)) for name in STRATEGY_FIELDS
+                   if getattr(before, name) != getattr(current, name)]
+        self._reverting = True
+        try:
+            self.set_parameters(restore)
+        finally:
+            self._reverting = False
+
+    @property
+    def pending_strategy(self) -> str:
+        """The strategy being built for a switch, or ``""``."""
+        return self.loader.pending
 
     # -- data ------------------------------------------------------------------------------
     def _on_launch(self, msg: messages.DiagnosticArray) -> None:
@@ -161,6 +240,8 @@ class ControllerNode(Node):
     def _answer(self, y: Measurement, ref: ReferenceSample) -> None:
         if y.stamp_ns <= self.answered_ns:
             return
+        self._take_switch()
+        self.last_input = (y, ref)
         start = time.perf_counter_ns()
         out = self.supervisor.step(y, ref)
         compute_us = (time.perf_counter_ns() - start) * 1e-3
@@ -169,7 +250,8 @@ class ControllerNode(Node):
         for stamp in [s for s in self.pending if s <= y.stamp_ns]:
             del self.pending[stamp]
         self.pub_status.publish(messages.status_msg(y.stamp_ns, "controller", {
-            "strategy": self.strategy, "mode": out.mode, "region": out.region, "compute_time_us": compute_us,
+            "strategy": self.strategy, "pending_strategy": self.loader.pending, "mode": out.mode, "region": out.region,
+            "compute_time_us": compute_us,
             "infeasible": out.infeasible, "fallback": out.fallback, "slack_active": out.slack_active,
             "locked": self.supervisor.locked,
             "blending": self.supervisor.blending, "stall_guard": self.supervisor.guarding, "switches": self.switches,
@@ -177,6 +259,29 @@ class ControllerNode(Node):
             "reference_writer": self.reference_writer.writer or "",
             "foreign_references": self.reference_writer.binding.foreign_total,
         }, level=1 if out.infeasible or out.fallback else 0))
+
+
+def _check_strategy_file(path: str) -> None:
+    """Refuse a strategy file that is missing, unreadable or (JSON gains) not valid JSON; ``""`` is the packaged one.
+
+    Raises
+    ------
+    OSError
+        The file cannot be read; the message names it.
+    ValueError
+        A ``.json`` file that does not parse, naming the file.
+    """
+    if not path:
+        return
+    file = Path(path)
+    if file.suffix == ".json":
+        try:
+            json.loads(file.read_text())
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{file}: not valid JSON ({exc})") from None
+    else:
+        with file.open("rb"):
+            pass
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,0 +1,116 @@
+"""Strategy switches on a running stack, through the node processes: no state unanswered, no fail-safe."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.srv import SetParameters
+from rclpy.parameter import Parameter
+from rosbags.rosbag2 import Reader as RosbagsReader
+from rosbags.typesys import Stores, get_typestore
+from rosgraph_msgs.msg import Clock
+
+from clutch_ros.ros import messages
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+SWITCHES = ("mpc", "pwlq")
+"""The strategies switched to, from pwlq: the online MPC takes seconds to build (its modules, its solver)."""
+FIRST_SWITCH_S = 1.0
+"""Simulated time of the first switch; each further one follows 0.5 s after the previous took effect."""
+
+
+def read_bag(bag: Path) -> dict[str, list[tuple[int, object]]]:
+    """Every message of the bag, decoded with rosbags, by topic: (header stamp in ns, message)."""
+    typestore = get_typestore(Stores.ROS2_JAZZY)
+    topics: dict[str, list[tuple[int, object]]] = {}
+    with RosbagsReader(bag) as reader:
+        for connection, _, raw in reader.messages():
+            msg = typestore.deserialize_cdr(raw, connection.msgtype)
+            header = getattr(msg, "header", None)
+            stamp = header.stamp.sec * 1_000_000_000 + header.stamp.nanosec if header is not None else -1
+            topics.setdefault(connection.topic, []).append((stamp, msg))
+    return topics
+
+
+def values(msg: object) -> dict[str, str]:
+    return {kv.key: kv.value for kv in msg.status[0].values}  # type: ignore[attr-defined]
+
+
+@pytest.mark.parametrize("mode", ["realtime", "lockstep"])
+def test_switches_keep_every_state_answered_and_never_trip_the_failsafe(mode, ros_peer, tmp_path, request):
+    bag = tmp_path / "bag"
+    env = os.environ.copy()
+    env["CLUTCH_ROS_CACHE_DIR"] = str(tmp_path / "cache")  # empty: nothing built before
+    (tmp_path / "cache").mkdir()
+    cmd = [sys.executable, "-m", "clutch_ros", "launch", "--mode", mode, "--duration", "12.0", "--controller", "pwlq",
+           "--bag", str(bag), "--no-plot", "--json"]
+    if mode == "lockstep":
+        cmd += ["--params-file", str(tmp_path / "pace.yaml")]
+        (tmp_path / "pace.yaml").write_text("plant:\n  ros__parameters:\n    lockstep_speed_limit: 1.0\n")
+    node = ros_peer.node
+    client = node.create_client(SetParameters, "/controller/set_parameters")
+    sim_ns = [-1]
+    node.create_subscription(Clock, "/clock", lambda m: sim_ns.__setitem__(0, messages.stamp_ns(m.clock)),
+                             messages.DATA_QOS)
+    active: dict[str, int] = {}  # strategy -> simulated time it was first seen in control (ns)
+
+    def on_status(msg: DiagnosticArray) -> None:
+        active.setdefault(values(msg)["strategy"], messages.stamp_ns(msg.header.stamp))
+
+    node.create_subscription(DiagnosticArray, "/controller/status", on_status, messages.DATA_QOS)
+    with open(tmp_path / "launch.log", "wb") as log:
+        launch = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+    request.addfinalizer(lambda: launch.poll() is None and launch.kill())
+    answers: list[tuple[str, float, bool, str]] = []
+    pending = list(SWITCHES)
+    future = None
+    sent = 0.0
+    due_ns = round(FIRST_SWITCH_S * 1e9)
+    while launch.poll() is None:
+        ros_peer.executor.spin_once(timeout_sec=0.005)
+        if answers and answers[-1][0] in active:
+            due_ns = max(due_ns, active[answers[-1][0]] + 500_000_000)
+        if (future is None and pending and sim_ns[0] >= due_ns and client.service_is_ready()
+                and (not answers or answers[-1][0] in active)):
+            strategy = pending[0]
+            sent = time.monotonic()
+            future = client.call_async(SetParameters.Request(
+                parameters=[Parameter("strategy", value=strategy).to_parameter_msg()]))
+        if future is not None and future.done():
+            result = future.result().results[0]
+            answers.append((pending.pop(0), time.monotonic() - sent, result.successful, result.reason))
+            future = None
+    out = (tmp_path / "launch.log").read_text()
+    assert launch.returncode == 0, out
+    assert [(name, ok) for name, _, ok, _ in answers] == [("mpc", True), ("pwlq", True)], (answers, out)
+    # Accepted and pending at once (the slack is the service round trip on a loaded machine).
+    assert all(seconds < 0.5 for _, seconds, _, _ in answers), answers
+
+    topics = read_bag(bag)
+    states = {stamp for stamp, _ in topics["/driveline/joint_states"]}
+    commands = {stamp for stamp, _ in topics["/clutch/command"]}
+    unanswered = len(states - commands)
+    plant = values(topics["/driveline/status"][-1][1])
+    assert int(plant["failsafe_events"]) == 0, (plant, out)
+    if mode == "lockstep":
+        assert unanswered == 0
+    else:
+        assert unanswered <= 0.01 * len(states), (unanswered, len(states))
+    status = [(stamp, values(msg)) for stamp, msg in topics["/controller/status"]]
+    active = [s["strategy"] for _, s in status]
+    # pwlq, then mpc, then pwlq again, each switch once and pending for a while before it takes effect.
+    runs = [name for k, name in enumerate(active) if k == 0 or active[k - 1] != name]
+    assert runs == ["pwlq", "mpc", "pwlq"], runs
+    assert any(s["pending_strategy"] == "mpc" and s["strategy"] == "pwlq" for _, s in status)
+    assert int(status[-1][1]["switches"]) == 2
+    assert len(topics.get("/driveline/launch", [])) >= 1  # the latched start-of-launch announcement
+    metrics = json.loads(out.strip().splitlines()[-1])
+    assert metrics  # the launch was analysed
