@@ -48,7 +48,7 @@ def parameter_points(problem: MpcProblem, count: int, seed: int) -> tuple[np.nda
     online-MPC launches (mu 0.1-0.3, +/-10 Nm, in time order)."""
     cfg = problem.config
     rng = np.random.default_rng(seed)
-    box = rng.uniform(cfg.parameter_min, cfg.parameter_max, (count, 7))
+    box = rng.uniform(cfg.parameter_min, cfg.parameter_max, (count, len(cfg.parameter_min)))
     rows = []
     i = problem.plant.gear_ratio
     for mu, d in ((0.1, 0.0), (0.15, 10.0), (0.2, 0.0), (0.25, -10.0), (0.3, 10.0), (0.3, -10.0)):
@@ -56,7 +56,7 @@ def parameter_points(problem: MpcProblem, count: int, seed: int) -> tuple[np.nda
         rows.append(np.column_stack([tr.engine_speed, tr.engine_speed - tr.clutch_speed,
                                      tr.clutch_speed / i - tr.wheel_speed, tr.shaft_torque,
                                      np.r_[0.0, tr.clutch_demand[:-1]], np.r_[0.0, tr.engine_request[:-1]],
-                                     tr.reference])[1:])
+                                     tr.reference, tr.reference_d1])[1:])
     traj = np.clip(np.vstack(rows)[:count], cfg.parameter_min, cfg.parameter_max)
     return box, traj
 
@@ -88,7 +88,7 @@ class CvxpyLp:
         self.items = []
         for prog in problem.sequences:
             z = cp.Variable(prog.nz)
-            th = cp.Parameter(7)
+            th = cp.Parameter(len(problem.center))
             objective = cp.Minimize(prog.cost_linear[:prog.nz] @ z)
             lp = cp.Problem(objective, [prog.G @ z <= prog.w + prog.S @ th])
             self.items.append((prog, th, lp, z))

@@ -1,33 +1,38 @@
-# Explicit / online launch MPC design (paper section 3.3). Read by 'clutch_ros build-empc --config'
-# and by the 'empc' and 'mpc' controllers (option config_file). These values equal the built-in
-# defaults of clutch_ros.mpc.problem.EmpcConfig, so the packaged partition matches this file.
+# Explicit / online launch MPC design (paper section 3.3; docs/mpc_design.md). Read by
+# 'clutch_ros build-empc --config' and by the 'empc' and 'mpc' controllers (option config_file). These
+# values equal the built-in defaults of clutch_ros.mpc.problem.EmpcConfig, so the packaged partition
+# matches this file. config/empc_paper.yaml holds the paper's weights (infinity norm, Q = diag(0, 1, 300, 0.1)).
 #
-# Parameter vector theta = [w_e, w_e - w_c, w_c/i - w_v, T_s, T_c(-1), T_e(-1), r] (rad/s, rad/s, rad/s, Nm, Nm, Nm, Nm):
-# the measured state, the previous command and the drive-shaft torque reference. The slip and twist-rate
-# references are 0, the T_s reference is r. The parameter box covers launches with mu 0.1-0.3 and
-# +/-10 Nm engine torque disturbances (state constraints are soft, so every point in it is feasible).
+# Parameter vector theta = [w_e, w_e - w_c, w_c/i - w_v, T_s, T_c(-1), T_e(-1), r, r'] (rad/s, rad/s, rad/s, Nm,
+# Nm, Nm, Nm, Nm/s): the measured state, the previous move and the drive-shaft torque reference with its rate.
+# The state errors are taken against the feedforward's reference: slip 0, twist rate r'/k_s, T_s r.
+# The parameter box covers launches with mu 0.1-0.4 and +/-10 Nm engine torque disturbances (state
+# constraints are soft, so every point in it is feasible).
 /**:
   ros__parameters:
     # prediction horizon N (samples)
     horizon: 2
-    # stage cost: infinity norm (LP, paper) or squared 2-norm (QP)
-    cost: "inf"
+    # stage cost: infinity norm over the stacked state errors (LP, paper), weighted 1-norm (LP, a sum of
+    # per-state errors) or squared 2-norm (QP)
+    cost: "one"
     # diagonal of Q
-    state_weight: [0.0, 1.0, 300.0, 0.1]
+    state_weight: [0.0, 1.0, 10.0, 0.1]
     # diagonal of the terminal weight P_N
-    terminal_weight: [0.0, 1.0, 300.0, 0.1]
+    terminal_weight: [0.0, 3.0, 30.0, 0.3]
     # diagonal of R on the input moves
     input_rate_weight: [0.0, 0.0]
     # weight rho of the state-constraint slack
     slack_weight: 10000.0
+    # state constraints softened by a slack (false: hard, the problem can be infeasible)
+    soft_constraints: true
     # exact-regularisation weight on the scaled input moves
     regularization: 0.001
     # stick band eta of the mode switch (eq 19) (rad/s)
     stick_band: 0.5
-    # minimum engine speed w_e,min the launch must respect (rad/s)
+    # minimum engine speed w_e,min the launch must respect (rad/s); 1100 rpm, docs/mpc_design.md
     engine_speed_min: 115.19173063162575
     # back-off added to w_e,min in the soft state constraint, for the engine lag and actuator dynamics the design model omits (rad/s)
-    engine_speed_margin: 3.141592653589793
+    engine_speed_margin: 6.283185307179586
     # u_min = [T_c, T_e] (Nm)
     input_min: [0.0, 0.0]
     # u_max = [T_c, T_e] (Nm)
@@ -39,6 +44,6 @@
     # sample time t_s of the design model (s)
     sample_time: 0.01
     # lower corner of the parameter box, in the order of PARAMETER_NAMES
-    parameter_min: [60.0, -20.0, -8.0, -1000.0, 0.0, 0.0, 0.0]
+    parameter_min: [60.0, -20.0, -8.0, -1000.0, 0.0, 0.0, 0.0, -3000.0]
     # upper corner of the parameter box, in the order of PARAMETER_NAMES
-    parameter_max: [700.0, 450.0, 8.0, 3500.0, 195.0, 120.0, 2000.0]
+    parameter_max: [700.0, 450.0, 8.0, 3500.0, 195.0, 120.0, 2000.0, 3000.0]

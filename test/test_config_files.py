@@ -13,7 +13,7 @@ from clutch_ros.mpc.problem import EmpcConfig
 from clutch_ros.ros import launcher
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"
-TOOL_CONFIGS = {"empc.yaml": EmpcConfig, "pwlq.yaml": PwlqSynthesisParams}
+TOOL_CONFIGS = {"empc.yaml": EmpcConfig, "empc_paper.yaml": EmpcConfig, "pwlq.yaml": PwlqSynthesisParams}
 """Files read by an offline tool (build-empc, synthesize-pwlq) rather than by the nodes."""
 
 

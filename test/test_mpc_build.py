@@ -16,7 +16,7 @@ from clutch_ros.mpc.build import build_partition
 from clutch_ros.mpc.locate import PointLocator
 from clutch_ros.mpc.online import OnlineSolver
 from clutch_ros.mpc.partition import load_partition
-from clutch_ros.mpc.problem import EmpcConfig, MpcProblem
+from clutch_ros.mpc.problem import NTHETA, EmpcConfig, MpcProblem
 
 
 def test_quadratic_cost_partition_matches_online() -> None:
@@ -25,7 +25,7 @@ def test_quadratic_cost_partition_matches_online() -> None:
     assert partition.cost_quadratic is not None and partition.tree is not None
     locator = PointLocator(partition)
     online = OnlineSolver(MpcProblem(DrivelineParams(), config))
-    for th in np.random.default_rng(8).uniform(-1, 1, (400, 7)):
+    for th in np.random.default_rng(8).uniform(-1, 1, (400, NTHETA)):
         u, _ = locator.first_move(th)
         assert u is not None
         np.testing.assert_allclose(u, online.solve_normalised(th).u, atol=1e-6 * 195.0)

@@ -23,7 +23,8 @@ def run(strategy: str, *, mu: float, engine_disturbance: float = 0.0, duration: 
     generator.reset()
     driveline = Driveline(plant)
     sample = driveline.reset()
-    rec: dict[str, list] = {k: [] for k in ("t", "w_e", "slip", "u", "command", "locked", "fallback", "infeasible")}
+    rec: dict[str, list] = {k: [] for k in ("t", "w_e", "slip", "u", "demand", "command", "locked", "fallback",
+                                            "infeasible")}
     for k in range(int(round(duration / design.sample_time)) + 1):
         y = sample.measurement()
         out = supervisor.step(y, generator.sample(sample.stamp_ns))
@@ -31,6 +32,7 @@ def run(strategy: str, *, mu: float, engine_disturbance: float = 0.0, duration: 
         rec["w_e"].append(y.engine_speed)
         rec["slip"].append(y.engine_speed - y.clutch_speed)
         rec["u"].append(law.u_prev.copy())
+        rec["demand"].append(law.clutch_demand)
         rec["command"].append((out.command.clutch_torque, out.command.engine_torque))
         rec["locked"].append(supervisor.locked)
         rec["fallback"].append(out.fallback)
@@ -58,9 +60,13 @@ def test_every_constraint_holds_at_every_step(nominal: dict[str, dict[str, np.nd
     assert np.all(u >= np.asarray(cfg.input_min) - 1e-9) and np.all(u <= np.asarray(cfg.input_max) + 1e-9)
     du = np.diff(u, axis=0)
     assert np.all(du >= cfg.step_min - 1e-9) and np.all(du <= cfg.step_max + 1e-9)
-    # The clutch demand applied is the controller's until the supervisor confirms lock-up.
+    # The clutch demand applied is the controller's until the supervisor confirms lock-up; the controller
+    # asks the actuator for the planned transmitted torque over its friction estimate, within the same bounds.
     before = ~r["locked"]
-    np.testing.assert_allclose(r["command"][before, 0], u[before, 0], atol=1e-12)
+    np.testing.assert_allclose(r["command"][before, 0], r["demand"][before], atol=1e-12)
+    demand = r["demand"][before]
+    assert np.all(demand >= cfg.input_min[0] - 1e-9) and np.all(demand <= cfg.input_max[0] + 1e-9)
+    assert np.all(np.diff(demand) >= cfg.step_min[0] - 1e-9) and np.all(np.diff(demand) <= cfg.step_max[0] + 1e-9)
     assert r["w_e"].min() >= cfg.engine_speed_min
     assert r["slip"][~r["locked"]].min() >= -cfg.stick_band
     assert not r["fallback"].any() and not r["infeasible"].any()

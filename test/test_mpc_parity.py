@@ -17,7 +17,7 @@ def points() -> np.ndarray:
     ctrl = ExplicitMpcController(DrivelineParams())
     cfg = ctrl.config
     rng = np.random.default_rng(2026)
-    box = rng.uniform(cfg.parameter_min, cfg.parameter_max, (1000, 7))
+    box = rng.uniform(cfg.parameter_min, cfg.parameter_max, (1000, len(cfg.parameter_min)))
     rows = []
     for mu, d in ((0.1, 0.0), (0.2, 0.0), (0.3, 10.0), (0.3, -10.0), (0.15, 10.0)):
         tr = launch("mpc", clutch_mu=mu, engine_disturbance=d, duration=2.0)
@@ -25,7 +25,7 @@ def points() -> np.ndarray:
         theta = np.column_stack([tr.engine_speed, tr.engine_speed - tr.clutch_speed,
                                  tr.clutch_speed / i - tr.wheel_speed, tr.shaft_torque,
                                  np.r_[0.0, tr.clutch_demand[:-1]], np.r_[0.0, np.clip(tr.engine_request[:-1], 0, 120)],
-                                 tr.reference])
+                                 tr.reference, tr.reference_d1])
         rows.append(theta[1:])
     launch_points = np.vstack(rows)
     launch_points = launch_points[rng.choice(len(launch_points), 1000, replace=False)]

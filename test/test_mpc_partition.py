@@ -24,7 +24,7 @@ from clutch_ros.mpc.partition import (
     load_partition,
     save_partition,
 )
-from clutch_ros.mpc.problem import EmpcConfig, MpcProblem
+from clutch_ros.mpc.problem import NTHETA, EmpcConfig, MpcProblem
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +47,7 @@ def test_round_trip_and_counts(small: tuple[Path, EmpcConfig]) -> None:
     assert 1 <= p.distinct_laws() <= p.nregions
     # Every region's law reproduces the online optimum at its Chebyshev-like interior points.
     locator, solver = ValueLocator(p), OnlineSolver(problem)
-    for th in np.random.default_rng(1).uniform(-1, 1, (300, 7)):
+    for th in np.random.default_rng(1).uniform(-1, 1, (300, NTHETA)):
         u, _ = locator.first_move(problem.denormalize(th))
         assert u is not None
         np.testing.assert_allclose(u, solver.solve_normalised(th).u, atol=1e-6 * 195.0)
@@ -57,7 +57,11 @@ def test_packaged_partition_matches_the_default_controller() -> None:
     ctrl = make_controller("empc", DrivelineParams())
     assert isinstance(ctrl, ExplicitMpcController)
     assert ctrl.partition.header["horizon"] == 2
-    assert ctrl.partition.nregions >= 5000
+    # The whole parameter box is covered: the last completion round of every mode sequence found no gap.
+    header = ctrl.partition.header
+    assert ctrl.partition.nregions == header["regions"] == sum(s["regions"] for s in header["sequences"])
+    assert len(header["sequences"]) == 3
+    assert all(s["uncovered_share_of_last_round"] == 0.0 for s in header["sequences"])
     assert packaged_partition_path().stat().st_size < 5_000_000
 
 
@@ -135,7 +139,7 @@ def test_packaged_partition_covers_the_box() -> None:
     for seq in ctrl.partition.header["sequences"]:
         assert seq["uncovered_share_of_last_round"] == 0.0
     cfg = ctrl.config
-    points = np.random.default_rng(99).uniform(cfg.parameter_min, cfg.parameter_max, (10000, 7))
+    points = np.random.default_rng(99).uniform(cfg.parameter_min, cfg.parameter_max, (10000, NTHETA))
     gaps = sum(ctrl.locator.first_move(theta)[0] is None for theta in points)
     assert gaps <= 3         # at most 0.03 % of the box volume (none measured with this seed)
 
@@ -147,7 +151,7 @@ def test_packaged_partition_law_is_the_online_optimum() -> None:
     problem = MpcProblem(DrivelineParams(), design_config(horizon=2))
     locator, solver = ValueLocator(p, warm_start=False), OnlineSolver(problem)
     found = 0
-    for th in np.random.default_rng(5).uniform(-1.0, 1.0, (300, 7)):
+    for th in np.random.default_rng(5).uniform(-1.0, 1.0, (300, NTHETA)):
         u, _ = locator.first_move(problem.denormalize(th))
         if u is None:
             continue

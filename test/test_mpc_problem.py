@@ -77,7 +77,7 @@ def test_soft_constraints_make_every_point_of_the_box_feasible(problem: MpcProbl
 
 
 def test_stuck_parameter_admits_only_the_stick_sequence(problem: MpcProblem) -> None:
-    theta = np.array([150.0, 0.1, 0.0, 500.0, 60.0, 60.0, 500.0])
+    theta = np.array([150.0, 0.1, 0.0, 500.0, 60.0, 60.0, 500.0, 0.0])
     sol = OnlineSolver(problem).solve(theta)
     assert problem.sequences[sol.sequence].modes == (STICK, STICK)
     assert np.isinf(sol.costs[:-1]).all()
@@ -128,3 +128,10 @@ def test_the_model_digest_follows_exactly_the_inputs_of_the_design_model() -> No
         assert (model_digest(plant, 0.01) != digest) == differs, field.name
         changed_model += differs
     assert changed_model >= 7  # inertias, wheel radius, vehicle mass, shaft stiffness and damping, gear ratio
+
+
+def test_paper_config_file_is_the_paper_design() -> None:
+    from clutch_ros.mpc.problem import PAPER_DESIGN
+
+    assert EmpcConfig.from_yaml(ROOT / "config" / "empc_paper.yaml") == EmpcConfig(**PAPER_DESIGN)
+

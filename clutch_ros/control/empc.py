@@ -57,14 +57,27 @@ from clutch_ros.core.params import DrivelineParams, ParameterError
 from clutch_ros.core.signals import Command, ControlOutput, Measurement, ReferenceSample
 from clutch_ros.mpc.kernel import TreeLocator
 from clutch_ros.mpc.locate import PointLocator
-from clutch_ros.mpc.online import OnlineSolver
+from clutch_ros.mpc.online import SEARCHES, OnlineSolver
 from clutch_ros.mpc.partition import SOLVER_VERSION, Partition, load_partition
 from clutch_ros.mpc.problem import EmpcConfig, MpcProblem
 
 __all__ = ["ExplicitMpcController", "OnlineMpcController", "fallback_move", "packaged_partition_path",
-           "design_config"]
+           "design_config", "LONG_HORIZON", "SLACK_TOLERANCE"]
 
 PACKAGED_PARTITION = "empc_n2.npz"
+
+LONG_HORIZON = 8
+"""Horizon (samples) above which the online controller's ``auto`` choices switch to HiGHS and the local search."""
+
+SLACK_TOLERANCE = 1e-3
+"""Violation (rad/s) of a hard state bound by the first predicted state above which a step counts as using the slack."""
+
+_GAIN_FILTER = 0.2
+"""Weight of one sample's friction-ratio measurement in the filtered clutch gain."""
+_GAIN_MIN_CAPACITY = 5.0
+"""Actuator capacity (Nm) under which the friction ratio is not measured."""
+_GAIN_RANGE = (0.25, 4.0)
+"""Bounds of the estimated friction ratio mu / mu_nom."""
 
 
 def packaged_partition_path() -> Path:
@@ -107,11 +120,14 @@ class _LaunchMpc:
 
     name = ""
 
-    def __init__(self, plant: DrivelineParams, config: EmpcConfig, engine_lag_compensation: bool) -> None:
+    def __init__(self, plant: DrivelineParams, config: EmpcConfig, engine_lag_compensation: bool,
+                 clutch_gain_adaptation: bool = True) -> None:
         self.plant = plant
         self.config = config
         self.engine_lag_compensation = bool(engine_lag_compensation)
+        self.clutch_gain_adaptation = bool(clutch_gain_adaptation)
         self._lag = float(np.exp(-plant.sample_time / plant.engine_tau))
+        self._clutch_lag = float(np.exp(-plant.sample_time / plant.clutch_actuator_tau))
         self.problem = MpcProblem(plant, config)
         self._lo = np.asarray(config.parameter_min)
         self._hi = np.asarray(config.parameter_max)
@@ -124,6 +140,11 @@ class _LaunchMpc:
         self._y: Measurement | None = None
         self.fallback_steps = 0
         self.infeasible_steps = 0
+        self.slack_active_steps = 0
+        self.clutch_gain = 1.0
+        self.clutch_demand: float | None = None
+        self._set_point: float | None = None
+        self._capacity = 0.0
 
     def initialize(self, y: Measurement, ref: ReferenceSample, previous: Command | None) -> None:
         """Take over from ``previous``: its clutch demand, and the engine torque measured in ``y``.
@@ -134,6 +155,7 @@ class _LaunchMpc:
         """
         if previous is not None:
             self.u_prev = np.clip([previous.clutch_torque, y.engine_torque], self._umin, self._umax)
+            self.clutch_demand = float(self.u_prev[0])
         else:
             self.u_prev = None
 
@@ -141,11 +163,42 @@ class _LaunchMpc:
         """``theta`` of the sample ``y`` and the reference ``ref``."""
         self._y = y
         if self.u_prev is None:
-            self.u_prev = np.clip([y.clutch_torque, y.engine_torque], self._umin, self._umax)
+            self.u_prev = np.clip([abs(y.clutch_torque), y.engine_torque], self._umin, self._umax)
+        self._adapt_clutch_gain(y)
         i = self.plant.gear_ratio
         u = self.u_prev
         return np.array([y.engine_speed, y.engine_speed - y.clutch_speed, y.clutch_speed / i - y.wheel_speed,
-                         y.shaft_torque, u[0], u[1], ref.r])
+                         y.shaft_torque, u[0], u[1], ref.r, ref.r_d1])
+
+    def _adapt_clutch_gain(self, y: Measurement) -> None:
+        """Update the friction ratio ``g`` = transmitted torque / actuator capacity while the clutch slips.
+
+        The capacity is the controller's own model of the actuator (set point
+        rate-limited to ``clutch_rate_max``, then the lag ``clutch_actuator_tau``)
+        driven by the demands it issued.
+        """
+        if self._set_point is None:
+            self._set_point = self._capacity = abs(y.clutch_torque) / self.clutch_gain
+            return
+        if not self.clutch_gain_adaptation or abs(y.slip_speed) <= 2.0 * self.config.stick_band:
+            return
+        if self._capacity < _GAIN_MIN_CAPACITY:
+            return
+        measured = abs(y.clutch_torque) / self._capacity
+        gain = self.clutch_gain + _GAIN_FILTER * (measured - self.clutch_gain)
+        self.clutch_gain = float(min(max(gain, _GAIN_RANGE[0]), _GAIN_RANGE[1]))
+
+    def _advance_actuator(self, demand: float) -> None:
+        """Capacity of the actuator model at the next sample, for the demand ``demand`` (Nm)."""
+        p = self.plant
+        start = self._set_point if self._set_point is not None else 0.0
+        goal = min(max(demand, 0.0), p.clutch_torque_max)
+        step = p.clutch_rate_max * p.sample_time
+        end = start + min(max(goal - start, -step), step)
+        # Exact first-order response to the set point's linear ramp over the sample.
+        slope_tau = (end - start) / p.sample_time * p.clutch_actuator_tau
+        self._capacity = end - slope_tau + (self._capacity - start + slope_tau) * self._clutch_lag
+        self._set_point = end
 
     def in_box(self, theta: NDArray[np.float64]) -> bool:
         return bool(np.all(theta >= self._lo) and np.all(theta <= self._hi))
@@ -162,13 +215,42 @@ class _LaunchMpc:
         self.infeasible_steps += int(infeasible)
         # Solver round-off (|excess| ~ 1e-12 Nm) must not push the next parameter out of the box.
         u = np.clip(np.asarray(u, dtype=float), self._umin, self._umax)
+        slack_active = not fallback and self.uses_slack(theta, u, mode)
+        self.slack_active_steps += int(slack_active)
         self.u_prev = u
         engine = float(u[1])
         if self.engine_lag_compensation and self._y is not None:
             # Request that brings the lagging engine torque to u[1] by the next sample.
             engine = (engine - self._lag * self._y.engine_torque) / (1.0 - self._lag)
-        return ControlOutput(command=Command(clutch_torque=max(0.0, float(u[0])), engine_torque=engine),
-                             mode=mode, region=region, infeasible=infeasible, fallback=fallback)
+        # The design model's T_c is the transmitted torque; the actuator is asked for T_c / g, within the
+        # input bounds and move limits (which the actuator would impose itself).
+        clutch = max(0.0, float(u[0])) / self.clutch_gain
+        if self.clutch_demand is not None:
+            step_lo, step_hi = self.config.step_min[0], self.config.step_max[0]
+            clutch = min(max(clutch, self.clutch_demand + step_lo), self.clutch_demand + step_hi)
+        clutch = min(max(clutch, max(0.0, self._umin[0])), self._umax[0])
+        self.clutch_demand = clutch
+        self._advance_actuator(clutch)
+        return ControlOutput(command=Command(clutch_torque=clutch, engine_torque=engine),
+                             mode=mode, region=region, infeasible=infeasible, fallback=fallback,
+                             slack_active=slack_active)
+
+    def uses_slack(self, theta: NDArray[np.float64], u: NDArray[np.float64], mode: int) -> bool:
+        """Whether the first move ``u`` needs the slack at the first predicted step.
+
+        The state ``x_1 = A x_0 + B u`` of the design model in ``mode`` is
+        checked against the hard form of the softened constraints,
+        ``w_e >= w_e,min + margin`` and ``w_e - w_c >= 0``, to within
+        :data:`SLACK_TOLERANCE`. The same test serves the explicit controller
+        (which stores only the first move) and the online one.
+        """
+        cfg = self.config
+        if not cfg.soft_constraints:
+            return False
+        m = self.problem.model.modes[mode]
+        x1 = m.A @ np.asarray(theta[:4], dtype=float) + m.B @ u
+        bound = cfg.engine_speed_min + cfg.engine_speed_margin
+        return bool(x1[0] < bound - SLACK_TOLERANCE or x1[1] < -SLACK_TOLERANCE)
 
 
 class ExplicitMpcController(_LaunchMpc):
@@ -198,9 +280,10 @@ class ExplicitMpcController(_LaunchMpc):
     name = "empc"
 
     def __init__(self, plant: DrivelineParams, *, partition_file: str = "", config_file: str = "",
-                 engine_lag_compensation: bool = True, **overrides: Any) -> None:
+                 engine_lag_compensation: bool = True, clutch_gain_adaptation: bool = True,
+                 **overrides: Any) -> None:
         config = design_config(config_file, **overrides)
-        super().__init__(plant, config, engine_lag_compensation)
+        super().__init__(plant, config, engine_lag_compensation, clutch_gain_adaptation)
         path = Path(partition_file) if partition_file else packaged_partition_path()
         identity = self.problem.identity(SOLVER_VERSION)
         self.partition: Partition = load_partition(path, expected_digest=str(identity["digest"]),
@@ -238,8 +321,14 @@ class OnlineMpcController(_LaunchMpc):
     plant : DrivelineParams
         Nominal design parameters.
     solver : str
-        ``"daqp"`` (the regularised QP that the explicit solution stores; default)
-        or ``"highs"`` (the plain LP of the infinity-norm cost).
+        ``"daqp"`` (the regularised QP that the explicit solution stores),
+        ``"highs"`` (the plain LP of a norm cost), or ``"auto"`` (default): DAQP up
+        to :data:`LONG_HORIZON` samples, HiGHS beyond (the dense QP's active-set
+        solve grows past the sample time there, and HiGHS restarts from its basis).
+    search : str
+        Mode-sequence search of :class:`~clutch_ros.mpc.online.OnlineSolver`:
+        ``"all"``, ``"local"``, or ``"auto"`` (default): all up to
+        :data:`LONG_HORIZON`, local beyond.
     config_file : str
         MPC design file; empty for the defaults.
     engine_lag_compensation : bool
@@ -250,13 +339,21 @@ class OnlineMpcController(_LaunchMpc):
 
     name = "mpc"
 
-    def __init__(self, plant: DrivelineParams, *, solver: str = "daqp", config_file: str = "",
-                 engine_lag_compensation: bool = True, **overrides: Any) -> None:
-        if solver not in ("daqp", "highs"):
-            raise ParameterError("solver", f"{solver!r} is not one of daqp, highs")
+    def __init__(self, plant: DrivelineParams, *, solver: str = "auto", search: str = "auto", config_file: str = "",
+                 engine_lag_compensation: bool = True, clutch_gain_adaptation: bool = True,
+                 **overrides: Any) -> None:
+        if solver not in ("auto", "daqp", "highs"):
+            raise ParameterError("solver", f"{solver!r} is not one of auto, daqp, highs")
+        if search not in ("auto", *SEARCHES):
+            raise ParameterError("search", f"{search!r} is not one of auto, {', '.join(SEARCHES)}")
         config = design_config(config_file, **overrides)
-        super().__init__(plant, config, engine_lag_compensation)
-        self.solver = OnlineSolver(self.problem, backend=solver)
+        super().__init__(plant, config, engine_lag_compensation, clutch_gain_adaptation)
+        long = config.horizon > LONG_HORIZON
+        if solver == "auto":
+            solver = "highs" if long and config.cost != "quadratic" else "daqp"
+        if search == "auto":
+            search = "local" if long else "all"
+        self.solver = OnlineSolver(self.problem, backend=solver, search=search)
 
     def reset(self) -> None:
         super().reset()

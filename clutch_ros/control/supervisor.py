@@ -13,6 +13,7 @@ from typing import Any, ClassVar
 from clutch_ros.control.base import STRATEGIES, Controller
 from clutch_ros.core.params import DrivelineParams, ParamsBase, spec
 from clutch_ros.core.signals import Command, ControlOutput, Measurement, ReferenceSample
+from clutch_ros.mpc.problem import EMPC_HORIZON_MAX, EmpcConfig
 
 __all__ = ["ControllerParams", "Supervisor", "controller_options"]
 
@@ -46,6 +47,9 @@ class ControllerParams(ParamsBase):
                                 "ignored by headless runs", lo=0, hi=99)
     pwlq_gains_file: str = spec("", "PWLQ gains file from 'clutch_ros synthesize-pwlq'; empty for the packaged one")
     empc_file: str = spec("", "explicit MPC partition from 'clutch_ros build-empc'; empty for the packaged one")
+    mpc_horizon: int = spec(EmpcConfig().horizon, "prediction horizon N of the online MPC (strategy mpc); the "
+                            "default is the horizon of config/empc.yaml", unit="samples", lo=1,
+                            hi=EMPC_HORIZON_MAX)
 
 
 class Supervisor:
@@ -155,7 +159,7 @@ def controller_options(name: str, params: ControllerParams, extra: dict[str, Any
     """Constructor options for strategy ``name`` from the controller parameters.
 
     The same mapping as the controller node: ``pwlq_gains_file`` for the PWLQ
-    strategies, ``empc_file`` for the explicit MPC; ``extra`` adds
+    strategies, ``empc_file`` for the explicit MPC, ``mpc_horizon`` for the online MPC; ``extra`` adds
     strategy-specific options (for example the ``pi_*`` tuning of a params file).
     """
     options: dict[str, Any] = {}
@@ -163,5 +167,7 @@ def controller_options(name: str, params: ControllerParams, extra: dict[str, Any
         options["gains_file"] = params.pwlq_gains_file
     if name == "empc" and params.empc_file:
         options["partition_file"] = params.empc_file
+    if name == "mpc":
+        options["horizon"] = params.mpc_horizon
     options.update(extra or {})
     return options

@@ -10,18 +10,35 @@ Two back ends, both called directly (no modelling layer in the loop):
   highspy, with the model kept between calls so that the simplex restarts
   from the previous basis. Its optimal value equals the explicit one; its
   minimiser may differ where the LP has several.
+
+Two searches over the mode sequences:
+
+* ``all``: every admissible sequence is solved and the cheapest wins (the
+  exact hybrid optimum; the explicit solution stores the same choice).
+* ``local``: for long horizons. The sequences that can occur are "slip for
+  ``k`` steps, then stick" (``k = 0 .. N``). The search starts at the lock
+  step ``k`` of the previous solution, shifted by the one sample that has
+  passed, solves it and its two neighbours, and walks towards the cheaper
+  neighbour until neither improves; the all-slip sequence is always solved as
+  well. It solves 4 programs in the typical step instead of ``N + 1``; it
+  finds the global optimum whenever the cost is unimodal in ``k``
+  (docs/mpc_design.md compares both at N = 20).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import os
+import sys
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from clutch_ros.mpc.problem import MpcProblem, SequenceProgram
+from clutch_ros.plant.pwa import SLIP
 
-__all__ = ["OnlineSolution", "OnlineSolver", "TIE_TOLERANCE", "pick_cheapest"]
+__all__ = ["OnlineSolution", "OnlineSolver", "SEARCHES", "TIE_TOLERANCE", "pick_cheapest"]
 
 TIE_TOLERANCE = 1e-9
 """Relative tolerance under which two sequence costs count as equal; the lower sequence index wins."""
@@ -86,14 +103,29 @@ class _DaqpSequence:
         return x, p.value(x, th)
 
 
+def _quiet_highs() -> Any:
+    """A ``highspy.Highs`` object, its start-up banner (written to file descriptor 1) discarded."""
+    import highspy
+
+    sys.stdout.flush()
+    saved, devnull = os.dup(1), os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        return highspy.Highs()
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)
+
+
 class _HighsSequence:
     def __init__(self, prog: SequenceProgram) -> None:
         import highspy
 
         if np.any(prog.cost_quadratic):
-            raise ValueError("the highs back end solves the infinity-norm (LP) cost only; use daqp for cost 'quadratic'")
+            raise ValueError("the highs back end solves the norm (LP) costs only; use daqp for cost 'quadratic'")
         self.prog = prog
-        self.highs = highspy.Highs()
+        self.highs = _quiet_highs()
         self.highs.setOptionValue("output_flag", False)
         self.highs.setOptionValue("presolve", "off")
         self.ok = highspy.HighsModelStatus.kOptimal
@@ -128,8 +160,12 @@ class _HighsSequence:
         return x, p.value(x, th)
 
 
+SEARCHES = ("all", "local")
+"""Searches over the mode sequences (module docstring)."""
+
+
 class OnlineSolver:
-    """Solve the MPC of ``problem`` at a parameter point, over every admissible mode sequence.
+    """Solve the MPC of ``problem`` at a parameter point, over the admissible mode sequences.
 
     Parameters
     ----------
@@ -137,30 +173,77 @@ class OnlineSolver:
         The problem (weights, constraints, sequences).
     backend:
         ``"daqp"`` (regularised QP, the explicit solution's program) or ``"highs"`` (plain LP).
+    search:
+        ``"all"`` (every admissible sequence, the exact hybrid optimum) or ``"local"``
+        (a walk over the lock step from the previous solution's, module docstring).
     """
 
-    def __init__(self, problem: MpcProblem, *, backend: str = "daqp") -> None:
+    def __init__(self, problem: MpcProblem, *, backend: str = "daqp", search: str = "all") -> None:
         if backend not in ("daqp", "highs"):
             raise ValueError(f"unknown online back end {backend!r}; valid are daqp, highs")
+        if search not in SEARCHES:
+            raise ValueError(f"unknown sequence search {search!r}; valid are {', '.join(SEARCHES)}")
         self.problem = problem
         self.backend = backend
+        self.search = search
         cls = _DaqpSequence if backend == "daqp" else _HighsSequence
         self._solvers = [cls(p) for p in problem.sequences]
+        # Lock step k (number of leading slip steps) of every sequence, and the sequence of each k.
+        self._lock_step = [sum(1 for m in p.modes if m == SLIP) for p in problem.sequences]
+        self._by_lock_step = {k: j for j, k in enumerate(self._lock_step)}
+        self._previous_lock_step: int | None = None
+        self.solved_programs = 0
 
     def reset(self) -> None:
         """Forget the warm starts (active sets, simplex bases) of previous calls."""
         for s in self._solvers:
             s.reset()
+        self._previous_lock_step = None
+
+    def _candidates_local(self, th: NDArray[np.float64], costs: NDArray[np.float64],
+                          zs: list[NDArray[np.float64] | None]) -> None:
+        N = self.problem.N
+
+        def evaluate(k: int) -> float:
+            j = self._by_lock_step.get(k)
+            if j is None:
+                return np.inf
+            if zs[j] is None and np.isinf(costs[j]) and not np.isnan(costs[j]):
+                s = self._solvers[j]
+                if s.prog.admits(th, 1e-12):
+                    zs[j], costs[j] = s.solve(th)
+                    self.solved_programs += 1
+                costs[j] = costs[j] if zs[j] is not None else np.nan   # nan: tried, not feasible
+            value = costs[j]
+            return np.inf if np.isnan(value) else float(value)
+
+        evaluate(N)
+        start = N if self._previous_lock_step is None else min(max(self._previous_lock_step - 1, 0), N)
+        here = evaluate(start)
+        while True:
+            below, above = evaluate(start - 1) if start > 0 else np.inf, evaluate(start + 1) if start < N else np.inf
+            if below < here and below <= above:
+                start, here = start - 1, below
+            elif above < here:
+                start, here = start + 1, above
+            else:
+                break
+        costs[np.isnan(costs)] = np.inf
 
     def solve_normalised(self, th: NDArray[np.float64]) -> OnlineSolution:
         """Solve at the normalised parameter ``th``."""
         n = len(self._solvers)
         costs = np.full(n, np.inf)
         zs: list[NDArray[np.float64] | None] = [None] * n
-        for k, s in enumerate(self._solvers):
-            if s.prog.admits(th, 1e-12):
-                zs[k], costs[k] = s.solve(th)
+        if self.search == "local":
+            self._candidates_local(th, costs, zs)
+        else:
+            for k, s in enumerate(self._solvers):
+                if s.prog.admits(th, 1e-12):
+                    zs[k], costs[k] = s.solve(th)
+                    self.solved_programs += 1
         best = pick_cheapest(costs)
+        self._previous_lock_step = self._lock_step[best] if best >= 0 else None
         if best < 0:
             nz = self.problem.nz
             return OnlineSolution(u=np.full(2, np.nan), z=np.full(nz, np.nan), sequence=-1, cost=np.inf, costs=costs)

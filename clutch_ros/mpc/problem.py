@@ -54,7 +54,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import itertools
 import json
 from pathlib import Path
 from typing import ClassVar
@@ -66,12 +65,18 @@ from clutch_ros.core.params import RPM, DrivelineParams, ParameterError, ParamsB
 from clutch_ros.plant.pwa import SLIP, STICK, mpc_model
 
 __all__ = ["EmpcConfig", "MpcProblem", "SequenceProgram", "PARAMETER_NAMES", "MODEL_PARAMETERS", "MODEL_FORMAT_VERSION",
-           "parameter_vector", "model_inputs", "model_digest"]
+           "COSTS", "EMPC_HORIZON_MAX", "PAPER_DESIGN", "parameter_vector", "model_inputs", "model_digest"]
 
-PARAMETER_NAMES = ("w_e", "slip_speed", "shaft_twist_rate", "T_s", "T_c_prev", "T_e_prev", "r")
-"""Entries of the parameter vector theta (rad/s, rad/s, rad/s, Nm, Nm, Nm, Nm)."""
+PARAMETER_NAMES = ("w_e", "slip_speed", "shaft_twist_rate", "T_s", "T_c_prev", "T_e_prev", "r", "r_d1")
+"""Entries of the parameter vector theta (rad/s, rad/s, rad/s, Nm, Nm, Nm, Nm, Nm/s)."""
 
-NX, NU, NTHETA = 4, 2, 7
+NX, NU, NTHETA = 4, 2, 8
+
+EMPC_HORIZON_MAX = 50
+"""Longest horizon the design accepts: the paper's remark on N = 50 (online; explicit partitions stay short)."""
+
+COSTS = ("inf", "one", "quadratic")
+"""Stage costs: the paper's infinity norm over the stacked state errors, the weighted 1-norm, the squared 2-norm."""
 
 MODEL_PARAMETERS = ("engine_inertia", "driveline_inertia", "vehicle_inertia", "locked_inertia", "shaft_stiffness",
                     "shaft_damping", "gear_ratio")
@@ -79,8 +84,14 @@ MODEL_PARAMETERS = ("engine_inertia", "driveline_inertia", "vehicle_inertia", "l
 
 MODEL_FORMAT_VERSION = 1
 """Version of the design model's construction from :data:`MODEL_PARAMETERS`; part of the model digest."""
+PAPER_DESIGN: dict[str, object] = {"cost": "inf", "state_weight": (0.0, 1.0, 300.0, 0.1),
+                                   "terminal_weight": (0.0, 1.0, 300.0, 0.1)}
+"""The paper's weights (section 3.3): infinity norm over the stacked state errors, Q = P_N = diag(0, 1, 300, 0.1);
+with the defaults otherwise, config/empc_paper.yaml."""
+
 _U_PREV = slice(4, 6)
 _R = 6
+_R_D1 = 7
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,18 +100,20 @@ class EmpcConfig(ParamsBase):
 
     node_name: ClassVar[str] = "empc_build"
 
-    horizon: int = spec(2, "prediction horizon N", unit="samples", lo=1, hi=8)
-    cost: str = spec("inf", "stage cost: infinity norm (LP, paper) or squared 2-norm (QP)",
-                     choices=("inf", "quadratic"))
-    state_weight: tuple[float, ...] = spec((0.0, 1.0, 300.0, 0.1), "diagonal of Q", lo=0.0)
-    terminal_weight: tuple[float, ...] = spec((0.0, 1.0, 300.0, 0.1), "diagonal of the terminal weight P_N", lo=0.0)
+    horizon: int = spec(2, "prediction horizon N", unit="samples", lo=1, hi=EMPC_HORIZON_MAX)
+    cost: str = spec("one", "stage cost: infinity norm over the stacked state errors (LP, paper), weighted 1-norm "
+                     "(LP, a sum of per-state errors) or squared 2-norm (QP)", choices=COSTS)
+    state_weight: tuple[float, ...] = spec((0.0, 1.0, 10.0, 0.1), "diagonal of Q", lo=0.0)
+    terminal_weight: tuple[float, ...] = spec((0.0, 3.0, 30.0, 0.3), "diagonal of the terminal weight P_N", lo=0.0)
     input_rate_weight: tuple[float, ...] = spec((0.0, 0.0), "diagonal of R on the input moves", lo=0.0)
     slack_weight: float = spec(1.0e4, "weight rho of the state-constraint slack", lo=1.0, hi=1e9)
+    soft_constraints: bool = spec(True, "state constraints softened by a slack (false: hard, the problem can be "
+                                  "infeasible)")
     regularization: float = spec(1.0e-3, "exact-regularisation weight on the scaled input moves", lo=1e-12, hi=1e-1)
     stick_band: float = spec(0.5, "stick band eta of the mode switch (eq 19)", unit="rad/s", lo=0.0, hi=20.0)
     engine_speed_min: float = spec(1100 * RPM, "minimum engine speed w_e,min the launch must respect", unit="rad/s",
                                    lo=0.0, hi=800.0)
-    engine_speed_margin: float = spec(30 * RPM, "back-off added to w_e,min in the soft state constraint, for the "
+    engine_speed_margin: float = spec(60 * RPM, "back-off added to w_e,min in the soft state constraint, for the "
                                       "engine lag and actuator dynamics the design model omits", unit="rad/s",
                                       lo=0.0, hi=200.0)
     input_min: tuple[float, ...] = spec((0.0, 0.0), "u_min = [T_c, T_e]", unit="Nm", lo=-1000.0, hi=5000.0)
@@ -111,10 +124,10 @@ class EmpcConfig(ParamsBase):
                                              lo=0.0, hi=1e6)
     sample_time: float = spec(0.01, "sample time t_s of the design model", unit="s", lo=1e-4, hi=0.1)
     parameter_min: tuple[float, ...] = spec(
-        (60.0, -20.0, -8.0, -1000.0, 0.0, 0.0, 0.0),
+        (60.0, -20.0, -8.0, -1000.0, 0.0, 0.0, 0.0, -3000.0),
         "lower corner of the parameter box, in the order of PARAMETER_NAMES", lo=-1e5, hi=1e5)
     parameter_max: tuple[float, ...] = spec(
-        (700.0, 450.0, 8.0, 3500.0, 195.0, 120.0, 2000.0),
+        (700.0, 450.0, 8.0, 3500.0, 195.0, 120.0, 2000.0, 3000.0),
         "upper corner of the parameter box, in the order of PARAMETER_NAMES", lo=-1e5, hi=1e5)
 
     def check(self) -> None:
@@ -147,9 +160,9 @@ class EmpcConfig(ParamsBase):
 
 
 def parameter_vector(w_e: float, w_c: float, w_v: float, shaft_torque: float, u_prev: NDArray[np.float64],
-                     r: float, gear_ratio: float) -> NDArray[np.float64]:
-    """``theta`` from measured speeds (rad/s), shaft torque (Nm), previous input and reference (Nm)."""
-    return np.array([w_e, w_e - w_c, w_c / gear_ratio - w_v, shaft_torque, u_prev[0], u_prev[1], r])
+                     r: float, r_d1: float, gear_ratio: float) -> NDArray[np.float64]:
+    """``theta`` from measured speeds (rad/s), shaft torque (Nm), previous input, reference (Nm) and its rate (Nm/s)."""
+    return np.array([w_e, w_e - w_c, w_c / gear_ratio - w_v, shaft_torque, u_prev[0], u_prev[1], r, r_d1])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -242,11 +255,16 @@ class MpcProblem:
         self.terminal_rows = [i for i in range(NX) if cfg.terminal_weight[i] > 0]
         self.rate_rows = [j for j in range(NU) if cfg.input_rate_weight[j] > 0]
         names: list[str] = [f"u{k}_{j}" for k in range(N) for j in range(NU)]
-        if not self.quadratic:
+        if cfg.cost == "inf":
             names += [f"t_x{k}" for k in range(1, N) if self.state_rows]
             names += ["t_xN"] if self.terminal_rows else []
             names += [f"t_du{k}" for k in range(N) if self.rate_rows]
-        names += [f"s{k}" for k in range(1, N + 1)]
+        elif cfg.cost == "one":
+            names += [f"t_x{k}_{i}" for k in range(1, N) for i in self.state_rows]
+            names += [f"t_xN_{i}" for i in self.terminal_rows]
+            names += [f"t_du{k}_{j}" for k in range(N) for j in self.rate_rows]
+        if cfg.soft_constraints:
+            names += [f"s{k}" for k in range(1, N + 1)]
         self.variable_names = tuple(names)
         self.nz = len(names)
         self._index = {n: k for k, n in enumerate(names)}
@@ -267,7 +285,10 @@ class MpcProblem:
         return _Affine(Z, P, np.zeros(NU))
 
     def _reference(self) -> _Affine:
+        """The feedforward's reference state (:mod:`clutch_ros.control.feedforward`): slip 0, twist rate
+        ``r'/k_s``, shaft torque ``r``; the engine speed (weight 0) is referred to 0."""
         P = np.zeros((NX, NTHETA))
+        P[2, _R_D1] = 1.0 / self.plant.shaft_stiffness
         P[3, _R] = 1.0
         return _Affine(np.zeros((NX, self.nz)), P, np.zeros(NX))
 
@@ -313,21 +334,26 @@ class MpcProblem:
             le(_Affine(*zero_u, cfg.step_min) - du)
 
         one = _Affine(np.zeros((1, self.nz)), np.zeros((1, NTHETA)), np.ones(1))
+        no_slack = _Affine(np.zeros((1, self.nz)), np.zeros((1, NTHETA)), np.zeros(1))
+        w_bound = cfg.engine_speed_min + cfg.engine_speed_margin
         for k in range(1, N + 1):
-            s = self._var(f"s{k}")
-            le(_Affine(s.Z * -1, s.P, s.c))                                 # s >= 0
+            if cfg.soft_constraints:
+                s = self._var(f"s{k}")
+                le(_Affine(s.Z * -1, s.P, s.c))                             # s >= 0
+            else:
+                s = no_slack
             we = xs[k].rows([0])
-            w_bound = cfg.engine_speed_min + cfg.engine_speed_margin
             le(one.scale(np.array([[w_bound]])) - we - s)                   # w_e >= w_e,min + margin - s
             le(_Affine(-xs[k].Z[[1]], -xs[k].P[[1]], -xs[k].c[[1]]) - s)    # slip >= -s
 
         Qd, Pd, Rd = (np.asarray(v) for v in (cfg.state_weight, cfg.terminal_weight, cfg.input_rate_weight))
         c_lin = np.zeros(self.nz + NTHETA)
         C = np.zeros((self.nz + NTHETA, self.nz + NTHETA))
-        for k in range(1, N + 1):
-            c_lin[self._index[f"s{k}"]] = cfg.slack_weight
+        if cfg.soft_constraints:
+            for k in range(1, N + 1):
+                c_lin[self._index[f"s{k}"]] = cfg.slack_weight
 
-        if not self.quadratic:
+        if cfg.cost == "inf":
             def epigraph(err: _Affine, weights: NDArray[np.float64], t_name: str) -> None:
                 t = self._var(t_name)
                 W = np.diag(weights)
@@ -347,6 +373,23 @@ class MpcProblem:
                 if self.rate_rows:
                     du = self._input(k) - self._input(k - 1)
                     epigraph(du.rows(self.rate_rows), Rd[self.rate_rows], f"t_du{k}")
+        elif cfg.cost == "one":
+            def absolute(err: _Affine, weight: float, t_name: str) -> None:
+                t = self._var(t_name)
+                e = err.scale(np.array([[weight]]))
+                le(e - t)
+                le(_Affine(-e.Z, -e.P, -e.c) - t)
+                c_lin[self._index[t_name]] = 1.0
+
+            for k in range(1, N):
+                for i in self.state_rows:
+                    absolute((xs[k] - ref).rows([i]), float(Qd[i]), f"t_x{k}_{i}")
+            for i in self.terminal_rows:
+                absolute((xs[N] - ref).rows([i]), float(Pd[i]), f"t_xN_{i}")
+            for k in range(N):
+                for j in self.rate_rows:
+                    du = self._input(k) - self._input(k - 1)
+                    absolute(du.rows([j]), float(Rd[j]), f"t_du{k}_{j}")
         else:
             def quad(err: _Affine, weights: NDArray[np.float64]) -> None:
                 M = np.hstack([err.Z, err.P])
@@ -414,10 +457,13 @@ class MpcProblem:
         return G[keep], w[keep], S[keep]
 
     def _build_sequences(self) -> list[SequenceProgram]:
+        """The ``N + 1`` realisable sequences (slip for ``k`` steps, then stick), ``k = N .. 0``: the order in
+        which they appear among all ``2^N`` sequences (slip before stick, step 0 first)."""
         out = []
-        for modes in itertools.product((SLIP, STICK), repeat=self.N):
-            if self._realisable(modes):
-                out.append(self.program(modes))
+        for slipping in range(self.N, -1, -1):
+            modes = (SLIP,) * slipping + (STICK,) * (self.N - slipping)
+            assert self._realisable(modes)
+            out.append(self.program(modes))
         return out
 
     def _realisable(self, modes: tuple[int, ...]) -> bool:
