@@ -2,8 +2,8 @@
 
 Run from the repository root:
 
-    python bench/ros.py                       # lock-step 3 x 20 s, real-time soak 600 s
-    python bench/ros.py --soak 20 --lockstep-runs 1 --out /tmp/ros.json   # the short CI version
+    python bench/ros.py                       # lock-step 3 x 20 s, real-time soak 600 s, waiters 3 x 4
+    python bench/ros.py --soak 20 --lockstep-runs 1 --waiter-reps 0 --out /tmp/ros.json   # the short CI version
 
 Lock-step: recorder, reference, controller and plant as separate processes; the
 plant's own wall-clock time for the launch gives the speed as a multiple of real
