@@ -259,7 +259,7 @@ class DrivelineBatch:
         self.initial_vehicle_speed = np.array([q.initial_vehicle_speed for q in self.params], dtype=float)
         self.inertia = np.stack([launch(p.engine_inertia), launch(p.driveline_inertia) / self.gear_ratio**2,
                                  self.vehicle_inertia], axis=1)
-        curves: dict[tuple[object, ...], int] = {}  # launches that share a full-load curve share one interp
+        curves: dict[tuple[tuple[float, ...], tuple[float, ...], float], int] = {}  # one interp per distinct curve
         self._curve = launch(np.array([curves.setdefault((q.engine_curve_speed, q.engine_curve_factor,
                                                           q.engine_torque_max), len(curves)) for q in first]))
         self._curves = list(curves)
