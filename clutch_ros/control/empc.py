@@ -34,9 +34,23 @@ With ``engine_lag_compensation`` (default on) the controller requests
 which brings the lagging torque from its measured value to the planned
 ``T_{e,0}`` by the next sample. The input bounds and move limits of the problem
 hold for the planned torque; the request itself is limited by the supervisor.
-Without it, the N = 2 controller drives the engine under ``w_e,min`` and opens
-the clutch again on each approach: on the reduced plant at mu = 0.2 it locks up
-at 2.14 s with a minimum of 1032 rpm, against 1.44 s and 1101 rpm with it.
+Without it, the N = 2 controller drives the engine under ``w_e,min``: on the
+reduced plant at mu = 0.2 it locks up at 1.48 s with a minimum of 1036 rpm,
+against 1.32 s and 1109 rpm with it.
+
+The design model's clutch input is the transmitted torque, which the plant
+makes ``mu / mu_nom`` times the actuator's capacity. With
+``clutch_gain_adaptation`` (default on) the controller estimates that ratio
+``g`` from the measured transmitted torque against its own model of the
+actuator (the set point rate-limited to ``clutch_rate_max``, then the lag
+``clutch_actuator_tau``), while the clutch slips, and asks for ``T_{c,0} / g``,
+kept within the input bounds and move limits. Without it, at mu 0.4 the engine
+falls to 677 rpm on the reduced plant and stalls on the extended one, and at
+mu 0.15 the clutch does not lock within 3 s (docs/mpc_design.md).
+
+Each step reports ``slack_active`` when the first predicted state under the
+applied move violates the hard form of a softened state constraint
+(:meth:`_LaunchMpc.uses_slack`).
 
 Infeasibility never reaches the actuator: the state constraints are soft, so
 every parameter in the box has a solution; outside the box (or, for the

@@ -49,7 +49,7 @@ class ControllerParams(ParamsBase):
     empc_file: str = spec("", "explicit MPC partition from 'clutch_ros build-empc'; empty for the packaged one")
     mpc_horizon: int = spec(EmpcConfig().horizon, "prediction horizon N of the online MPC (strategy mpc); the "
                             "default is the horizon of config/empc.yaml", unit="samples", lo=1,
-                            hi=EMPC_HORIZON_MAX)
+                            hi=EMPC_HORIZON_MAX, read_only=True)
 
 
 class Supervisor:
