@@ -117,7 +117,8 @@ def test_pedal_profile_per_launch_equals_simulate(controller: str) -> None:
 def test_batch_metrics_equal_launch_metrics_of_each_trace(controller: str) -> None:
     batch, single = run_both(controller, GUARD_OFF)
     metrics = batch_metrics(batch)
-    assert list(metrics) == list(METRIC_KEYS + EXTRA_KEYS)
+    assert list(metrics) == list(launch_metrics(single[0]))  # the same keys, in the same order
+    assert set(METRIC_KEYS + EXTRA_KEYS) <= set(metrics)
     for k, trace in enumerate(single):
         for source in (launch_metrics(batch.trace(k)), launch_metrics(trace)):
             for key, want in source.items():
