@@ -234,7 +234,8 @@ def foreign_commands(trace: Any) -> int | None:
     """Commands the plant refused because they came from a writer other than the controller it obeyed.
 
     Read from the plant's status in a recorded launch (``metadata['foreign_commands']``
-    of :func:`clutch_ros.bag.load_trace`); None for a run without a plant node (headless).
+    of :func:`clutch_ros.bag.load_trace`); None for a run without a plant node (headless), whose
+    :func:`launch_metrics` then have no ``foreign_commands`` key.
     """
     found = (getattr(trace, "metadata", None) or {}).get("foreign_commands")
     return int(found["count"]) if isinstance(found, Mapping) and "count" in found else None
@@ -401,7 +402,6 @@ def launch_metrics(trace: Any, *, lock_band: float | None = None, stall_speed: f
         "engine_floor_violation_s": floor_time,
         "engine_floor_violation_max_rpm": floor_rpm,
         "slack_active_steps": _count(trace, "slack_active"),
-        "foreign_commands": foreign_commands(trace),
         "stall_margin_rpm": (min_engine - stall) / RPM,
         "final_slip_rpm": float(slip[-1] / RPM),
         "lockup_engine_rpm": lock_engine,
@@ -413,6 +413,9 @@ def launch_metrics(trace: Any, *, lock_band: float | None = None, stall_speed: f
     for key, value in result.items():
         if isinstance(value, float):
             result[key] = _finite_or_none(value)
+    foreign = foreign_commands(trace)
+    if foreign is not None:  # a launch recorded from the plant node
+        result["foreign_commands"] = foreign
     return result
 
 
