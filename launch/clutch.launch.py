@@ -4,14 +4,22 @@ The same launch as ``clutch_ros launch``: recorder, reference, controller and
 plant as separate processes; when the plant has finished the launch, the
 controller and reference stop, then the recorder, and the bag is analysed
 (metrics table and figure next to the bag).
+
+Arguments, node parameters and the readiness wait come from
+:mod:`clutch_ros.ros.launch_args`, as for ``clutch_ros launch``: a bad choice
+ends the launch before any node starts; the launch's values win over
+``params_file:=``; the plant starts once the readiness probe has seen the
+other nodes and the recorder on their topics; a node that exits before the
+launch has ended ends it with a message, and leaves no empty bag behind.
 """
 
 import datetime
-import json
 import os
 import pathlib
+import shutil
 import signal
 import sys
+import tempfile
 
 from launch.actions import (
     DeclareLaunchArgument,
@@ -23,7 +31,7 @@ from launch.actions import (
     SetEnvironmentVariable,
     TimerAction,
 )
-from launch.event_handlers import OnProcessExit
+from launch.event_handlers import OnProcessExit, OnShutdown
 from launch.events import Shutdown
 from launch.events.matchers import matches_action
 from launch.events.process import SignalProcess
@@ -31,21 +39,20 @@ from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
 from clutch_ros import __version__
-from clutch_ros.control.base import strategy_names
-from clutch_ros.core.params import RPM
-from clutch_ros.ros.launcher import LOCKSTEP_COMMAND_TIMEOUT, check_domain, enclave, secure_environment
+from clutch_ros.core.params import ParameterError
+from clutch_ros.ros.launch_args import (
+    LAUNCH_ARGUMENTS,
+    LaunchSettings,
+    plant_readiness_command,
+    remove_empty_bag,
+    write_override_files,
+)
+from clutch_ros.ros.launcher import check_domain, enclave, secure_environment
 from launch import LaunchDescription
 
 ARGUMENTS = {
-    "controller": ("pwlq", " | ".join(strategy_names() + ["open_loop"])
-                   + " (open_loop: fixed clutch profile, no controller node)"),
-    "duration": ("3.0", "simulated launch duration (s)"),
-    "bag": ("", "bag directory (default bags/<time>_<controller>)"),
-    "mu": ("", "true clutch friction coefficient (default from the parameters)"),
-    "engine_rpm": ("", "initial engine speed (rpm)"),
-    "plant": ("reduced", "reduced | extended"),
-    "mode": ("lockstep", "lockstep | realtime"),
-    "params_file": ("", "ROS parameter file passed to every node"),
+    **{name: (arg.default, arg.description + (f" ({' | '.join(arg.choices)})" if arg.choices else ""))
+       for name, arg in LAUNCH_ARGUMENTS.items()},
     "free_domain": ("false", "true: when ROS_DOMAIN_ID already holds clutch_ros nodes or writers of the launch's "
                              "topics, run on a free domain instead of refusing"),
     "keystore": ("", "SROS2 keystore: each node runs under its enclave /clutch_ros/<node>, security enforced"),
@@ -54,6 +61,11 @@ ARGUMENTS = {
 
 def _nodes(context):
     value = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
+    # The same checks as 'clutch_ros launch', before any node starts.
+    try:
+        settings = LaunchSettings.from_strings({name: value[name] for name in LAUNCH_ARGUMENTS})
+    except ParameterError as exc:
+        raise RuntimeError(f"clutch.launch.py: {exc}") from None
     # The same domain check as 'clutch_ros launch', before any node starts.
     env = dict(os.environ)
     if value["keystore"]:
@@ -64,52 +76,81 @@ def _nodes(context):
         raise RuntimeError(f"clutch.launch.py: {refused}")
     environment = [SetEnvironmentVariable(k, v) for k, v in env.items() if os.environ.get(k) != v]
     secured = bool(value["keystore"])
-    controller = value["controller"]
-    open_loop = controller == "open_loop"
-    bag = value["bag"] or os.path.join(
-        "bags", datetime.datetime.now().strftime("%Y%m%d_%H%M%S") + "_" + controller)
-    files = [value["params_file"]] if value["params_file"] else []
-    mu = float(value["mu"]) if value["mu"] else None
-    engine_rpm = float(value["engine_rpm"]) if value["engine_rpm"] else None
-    # The same parameters and run configuration as 'clutch_ros launch' (clutch_ros/ros/launcher.py).
-    plant_params = {"mode": value["mode"], "duration": float(value["duration"]), "plant_model": value["plant"],
-                    "open_loop": open_loop, "wait_for_subscribers": 1 if open_loop else 2}
-    if value["mode"] == "lockstep":
-        plant_params["command_timeout"] = LOCKSTEP_COMMAND_TIMEOUT
-    if mu is not None:
-        plant_params["clutch_mu"] = mu
-    if engine_rpm is not None:
-        plant_params["initial_engine_speed"] = engine_rpm * RPM
-    run_config = {"controller": controller, "duration": float(value["duration"]), "mu": mu,
-                  "plant": value["plant"], "mode": value["mode"], "engine_rpm": engine_rpm,
-                  "params_files": files, "version": __version__}
-    recorder = Node(package="clutch_ros", executable="recorder", name="recorder", output="screen",
-                    **_secure(secured, "recorder"),
-                    parameters=files + [{"bag": bag, "run_config": json.dumps(run_config)}])
-    reference = Node(package="clutch_ros", executable="reference", name="reference", output="screen",
-                     **_secure(secured, "reference"), parameters=files)
-    control = Node(package="clutch_ros", executable="controller", name="controller", output="screen",
-                   **_secure(secured, "controller"), parameters=files + [{"strategy": controller}])
-    plant = Node(package="clutch_ros", executable="plant", name="plant", output="screen",
-                 **_secure(secured, "plant"), parameters=files + [plant_params])
+    bag = settings.bag or os.path.join(
+        "bags", datetime.datetime.now().strftime("%Y%m%d_%H%M%S") + "_" + settings.controller)
+    if os.path.exists(bag):
+        raise RuntimeError(f"clutch.launch.py: {bag} exists already; choose another bag:=")
+    # The same node parameters as 'clutch_ros launch', in files passed after the user's: they win.
+    parameter_dir = pathlib.Path(tempfile.mkdtemp(prefix="clutch_ros_launch_params_"))  # removed at shutdown
+    overrides = write_override_files(settings, bag, __version__, parameter_dir)
+    files = [pathlib.Path(p) for p in settings.params_files]
+    started = {name: Node(package="clutch_ros", executable=name, name=name, output="screen",
+                          **_secure(secured, name), parameters=[*files, overrides[name]])
+               for name in settings.nodes()}
+    plant, recorder = started["plant"], started["recorder"]
+    others = [started[name] for name in settings.nodes() if name != "plant"]
+    # The plant starts once every other node is up and the recorder subscribes to their topics.
+    ready = ExecuteProcess(cmd=plant_readiness_command(settings), name="readiness", output="screen")
+    state = {"stopping": False, "failed": False}
 
     def interrupt(action):
         return EmitEvent(event=SignalProcess(signal_number=signal.SIGINT, process_matcher=matches_action(action)))
+
+    def stop(message, failed):
+        """Stop the controller and reference, then the recorder; once it has closed the bag, analyse or end."""
+        state["stopping"], state["failed"] = True, failed
+        return [LogInfo(msg=message), interrupt(ready), *[interrupt(node) for node in reversed(others[1:])],
+                TimerAction(period=0.5, actions=[interrupt(recorder)])]
+
+    def on_ready(event, _context):
+        if state["stopping"]:
+            return None
+        if event.returncode == 0:
+            return [plant]
+        return stop(f"clutch.launch.py: the nodes were not ready (readiness probe exit code {event.returncode}); "
+                    "ending the launch", failed=True)
+
+    def on_plant_exit(event, _context):
+        if event.returncode == 0:
+            return stop("launch finished; stopping the nodes", failed=False)
+        return stop(f"clutch.launch.py: node 'plant' exited with code {event.returncode}; ending the launch",
+                    failed=True)
+
+    def on_early_exit(name):
+        def handler(event, _context):
+            if state["stopping"]:
+                return None
+            return stop(f"clutch.launch.py: node '{name}' exited with code {event.returncode} before the launch "
+                        "ended; ending the launch", failed=True)
+        return handler
+
+    def on_recorder_exit(event, _context):
+        actions = []
+        if not state["stopping"]:  # the recorder itself failed: stop the others now
+            actions = [LogInfo(msg=f"clutch.launch.py: node 'recorder' exited with code {event.returncode} before "
+                                   "the launch ended; ending the launch"),
+                       interrupt(ready), *[interrupt(node) for node in others[1:]]]
+            state["stopping"], state["failed"] = True, True
+        if not state["failed"]:
+            return [analyze]
+        kept = "removed the empty bag" if remove_empty_bag(bag) else "kept the bag"
+        return [*actions, LogInfo(msg=f"clutch.launch.py: launch failed; {kept} {bag}"),
+                EmitEvent(event=Shutdown(reason="a node failed"))]
 
     # The interpreter running this launch file imports clutch_ros in every install layout,
     # whether or not the 'clutch_ros' console script is on PATH.
     analyze = ExecuteProcess(cmd=[sys.executable, "-m", "clutch_ros", "analyze", bag,
                                   "--plot", os.path.join(bag, "launch.png")], output="screen")
-    nodes = [recorder, reference] if open_loop else [recorder, reference, control]
-    return environment + nodes + [
-        TimerAction(period=2.0, actions=[plant]),
-        RegisterEventHandler(OnProcessExit(target_action=plant, on_exit=[
-            LogInfo(msg="launch finished; stopping the nodes"),
-            *[interrupt(node) for node in reversed(nodes[1:])],
-            TimerAction(period=0.5, actions=[interrupt(recorder)]),
-        ])),
-        RegisterEventHandler(OnProcessExit(target_action=recorder, on_exit=[analyze])),
+    return environment + others + [
+        ready,
+        RegisterEventHandler(OnProcessExit(target_action=ready, on_exit=on_ready)),
+        RegisterEventHandler(OnProcessExit(target_action=plant, on_exit=on_plant_exit)),
+        *[RegisterEventHandler(OnProcessExit(target_action=started[name], on_exit=on_early_exit(name)))
+          for name in settings.nodes() if name not in ("recorder", "plant")],
+        RegisterEventHandler(OnProcessExit(target_action=recorder, on_exit=on_recorder_exit)),
         RegisterEventHandler(OnProcessExit(target_action=analyze, on_exit=[EmitEvent(event=Shutdown())])),
+        RegisterEventHandler(OnShutdown(on_shutdown=[OpaqueFunction(
+            function=lambda _context: shutil.rmtree(parameter_dir, ignore_errors=True))])),
     ]
 
 

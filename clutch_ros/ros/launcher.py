@@ -22,21 +22,20 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-import yaml
-
 from clutch_ros import __version__
 from clutch_ros.analysis.configuration import check_duration, check_params_files
 from clutch_ros.control.base import strategy_names
-from clutch_ros.core.params import RPM, ParameterError
-from clutch_ros.core.topics import TOPICS
+from clutch_ros.core.params import ParameterError
 from clutch_ros.ros.domain_check import OCCUPIED, Occupant, refusal
-
-NODE_ORDER = ("recorder", "reference", "controller", "plant")
-"""Start order; the stop order is the reverse, with the plant ending by itself."""
-
-
-LOCKSTEP_COMMAND_TIMEOUT = 1.0
-"""Fail-safe time-out (s, wall clock) the launcher gives a lock-step plant."""
+from clutch_ros.ros.launch_args import (
+    LOCKSTEP_COMMAND_TIMEOUT,  # noqa: F401 - part of this module's interface
+    NODE_ORDER,
+    readiness_command,
+    ready_topics,
+    settings_from_namespace,
+    write_override_files,
+)
+from clutch_ros.ros.launch_args import node_arguments as launch_node_arguments
 
 
 class LaunchError(RuntimeError):
@@ -79,42 +78,18 @@ def _ros_environment() -> dict[str, str]:
     return env
 
 
-def node_arguments(args: argparse.Namespace, bag: Path, config: dict[str, object]) -> dict[str, list[str]]:
-    """The command line of each node: ``clutch_ros <node> --ros-args ...``."""
-    common: list[str] = []
-    for path in args.params_file:
-        common += ["--params-file", str(path)]
-    plant = ["-p", f"mode:={args.mode}", "-p", f"duration:={float(args.duration)}",
-             "-p", f"plant_model:={args.plant}"]
-    if args.mode == "lockstep":
-        # In lock-step the time-out is wall-clock: a loaded machine must not turn a
-        # slow answer into a fail-safe step and so change the simulated launch.
-        plant += ["-p", f"command_timeout:={LOCKSTEP_COMMAND_TIMEOUT}"]
-    if args.mu is not None:
-        plant += ["-p", f"clutch_mu:={float(args.mu)}"]
-    if args.engine_rpm is not None:
-        plant += ["-p", f"initial_engine_speed:={float(args.engine_rpm) * RPM}"]
-    open_loop = args.controller == "open_loop"
-    plant += ["-p", f"open_loop:={'true' if open_loop else 'false'}",
-              "-p", f"wait_for_subscribers:={1 if open_loop else 2}"]
-    controller = ["-p", f"strategy:={'pwlq' if open_loop else args.controller}"]
-    # Overrides are parsed as YAML: quote the JSON so it stays one string.
-    quoted = yaml.safe_dump(json.dumps(config), default_style="'", width=1 << 20).strip().removesuffix("...").strip()
-    ready = [t.name for t in TOPICS if t.publisher in ("controller", "reference")
-             and not (open_loop and t.publisher == "controller")]
-    recorder = ["-p", f"bag:={bag}", "-p", f"run_config:={quoted}",
-                "-p", "ready_topics:=[" + ",".join(f"'{t}'" for t in ready) + "]"]
-    commands = {
-        "recorder": recorder,
-        "reference": [],
-        "controller": controller,
-        "plant": plant,
-    }
-    if open_loop:
-        del commands["controller"]
+def node_arguments(args: argparse.Namespace, bag: Path, config_dir: Path) -> dict[str, list[str]]:
+    """The command line of each node: ``clutch_ros <node> --ros-args ...``.
+
+    The launch's own parameters go into one file per node in ``config_dir``,
+    passed after the user's ``--params-file`` files so that they win over them
+    (:mod:`clutch_ros.ros.launch_args`, shared with ``clutch.launch.py``).
+    """
+    settings = settings_from_namespace(args, args.params_file)
+    overrides = write_override_files(settings, bag, __version__, config_dir)
     secured = getattr(args, "keystore", None) is not None
-    return {name: [name, "--ros-args", *(["--enclave", enclave(name)] if secured else []), *common, *extra]
-            for name, extra in commands.items()}
+    return {name: [argv[0], "--ros-args", *(["--enclave", enclave(name)] if secured else []), *argv[2:]]
+            for name, argv in launch_node_arguments(settings, overrides).items()}
 
 
 ENCLAVE_ROOT = "/clutch_ros"
@@ -229,15 +204,17 @@ class Stack:
             return ""
 
 
-def wait_for_graph(env: dict[str, str], expected: Sequence[str], stack: Stack, timeout: float) -> None:
-    """Wait until every expected node has joined the ROS graph, as seen by a probe process given ``env``.
+def wait_for_graph(env: dict[str, str], expected: Sequence[str], stack: Stack, timeout: float,
+                   recorded: Sequence[str] = ()) -> None:
+    """Wait until every expected node has joined the ROS graph, as seen by a probe process given ``env``,
+    and the recorder subscribes to each ``recorded`` topic's publisher.
 
-    The probe (:mod:`clutch_ros.ros.graph_wait`) gets the nodes' environment
-    explicitly, so this process's own stays as it was.
+    The probe (:mod:`clutch_ros.ros.graph_wait`, the command of
+    :func:`~clutch_ros.ros.launch_args.readiness_command`, as in ``clutch.launch.py``)
+    gets the nodes' environment explicitly, so this process's own stays as it was.
     """
-    probe = subprocess.Popen([sys.executable, "-m", "clutch_ros.ros.graph_wait", "--timeout", str(timeout),
-                              *expected], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                             start_new_session=True)
+    probe = subprocess.Popen(readiness_command(expected, recorded, timeout), env=env, stdout=subprocess.DEVNULL,
+                             stderr=subprocess.PIPE, start_new_session=True)
     try:
         while probe.poll() is None:
             failed = stack.failed()
@@ -280,9 +257,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"clutch_ros launch: {bag} exists already; choose another --bag", file=sys.stderr)
         return 2
     bag.parent.mkdir(parents=True, exist_ok=True)
-    config = {"controller": args.controller, "duration": args.duration, "mu": args.mu, "plant": args.plant,
-              "mode": args.mode, "engine_rpm": args.engine_rpm, "params_files": [str(p) for p in args.params_file],
-              "version": __version__}
     env = _ros_environment()
     if args.keystore is not None:
         env = secure_environment(env, args.keystore)
@@ -295,7 +269,12 @@ def run(args: argparse.Namespace) -> int:
         return 2
     log_dir = Path(tempfile.mkdtemp(prefix="clutch_ros_launch_"))  # moved to <bag>/logs when the command ends
     env.setdefault("ROS_LOG_DIR", str(log_dir / "ros"))
-    commands = node_arguments(args, bag, config)
+    try:
+        commands = node_arguments(args, bag, log_dir / "parameters")
+    except ParameterError as exc:
+        shutil.rmtree(log_dir, ignore_errors=True)
+        print(f"clutch_ros launch: {exc}", file=sys.stderr)
+        return 2
     try:
         return _run(args, bag, commands, Stack(log_dir, env))
     finally:
@@ -322,7 +301,8 @@ def _run(args: argparse.Namespace, bag: Path, commands: dict[str, list[str]], st
         others = [n for n in NODE_ORDER if n in commands and n != "plant"]
         for name in others:
             stack.start(name, commands[name])
-        wait_for_graph(probe_environment(env), others, stack, timeout=60.0)
+        recorded = ready_topics(settings_from_namespace(args, args.params_file))
+        wait_for_graph(probe_environment(env), others, stack, timeout=60.0, recorded=recorded)
         wait_for_log(stack, "recorder", "ready:", timeout=60.0)
         stack.start("plant", commands["plant"])
         plant = stack.procs["plant"]
