@@ -313,7 +313,6 @@ def batch_metrics(result: BatchTrace, *, jerk_window_s: float = 0.09,
         "engine_floor_violation_s": (we < ENGINE_FLOOR).sum(axis=0) * float(np.median(np.diff(time))),
         "engine_floor_violation_max_rpm": np.maximum(ENGINE_FLOOR - min_engine, 0.0) / RPM,
         "slack_active_steps": np.zeros(n, dtype=np.int64),
-        "foreign_commands": np.full(n, np.nan),  # a headless run has no plant node to refuse commands
         "stall_margin_rpm": (min_engine - stall) / RPM,
         "final_slip_rpm": slip[-1] / RPM,
         "lockup_engine_rpm": np.where(locks, we[k_lock, launches] / RPM, np.nan),
