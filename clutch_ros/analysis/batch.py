@@ -17,6 +17,14 @@ shape ``(samples, n)``; :meth:`BatchTrace.trace` gives one launch as the
 :func:`~clutch_ros.analysis.metrics.launch_metrics` of each launch's trace.
 The controller's compute time per step is not recorded (``compute_time_us`` is
 NaN in the traces): one step serves every launch.
+
+Agreement with ``simulate``. The batched reference, controllers and supervisor
+give the scalar ones' floats bit for bit; the batched plant agrees with the
+scalar plant to rounding (about 1e-12 relative). Most launches stay that close.
+A launch whose closed loop amplifies rounding drifts further: of 40 random
+launches (friction 0.1-0.6, mass 900-2000 kg, grade -0.05-0.12 rad, 700-2500
+rpm, pedal 0.2-1) 11 ``pwlq`` and 14 ``pwlq_integral`` launches ended more than
+1e-9 apart (at most 3e-4 and 2e-3 relative), no ``pi`` launch (at most 2e-12).
 """
 
 from __future__ import annotations
