@@ -29,7 +29,7 @@ from matplotlib.figure import Figure
 from clutch_ros.core.params import RPM, DrivelineParams
 from clutch_ros.core.trace import RunTrace
 
-__all__ = ["launch_figure", "comparison_figure", "PANEL_TITLES"]
+__all__ = ["launch_figure", "comparison_figure", "PANEL_TITLES", "SOLID_SIGNALS", "DASHED_SIGNALS"]
 
 PANEL_TITLES = (
     "engine and clutch speed",
@@ -38,6 +38,12 @@ PANEL_TITLES = (
     "controller mode and region",
     "states and vehicle response",
 )
+
+
+SOLID_SIGNALS = "solid: w_e, T_s, T_c, controller mode, w_e - w_c"
+"""The signal of each panel a comparison figure draws as a solid line."""
+DASHED_SIGNALS = "dashed: w_c, T_e, plant stick, w_c/i - w_wheel"
+"""The signal of each panel a comparison figure draws as a dashed line."""
 
 
 def _gear_ratio(trace: RunTrace, gear_ratio: float | None) -> float:
@@ -142,6 +148,8 @@ def comparison_figure(traces: Mapping[str, RunTrace], path: str | Path | None = 
     """The same panels with several launches overlaid, one colour per run (``label -> trace``)."""
     if not traces:
         raise ValueError("comparison_figure needs at least one trace")
+    from matplotlib.lines import Line2D
+
     figure = Figure(figsize=(8.0, 11.0), layout="constrained")
     axes = _axes(figure)
     colors = [f"C{k % 10}" for k in range(len(traces))]
@@ -149,4 +157,15 @@ def comparison_figure(traces: Mapping[str, RunTrace], path: str | Path | None = 
         # one reference line: the runs of a comparison normally share the reference
         _draw(axes, trace, gear_ratio=_gear_ratio(trace, gear_ratio), label=label, color=color, overlay=True,
               show_reference=k == 0)
-    return _finish(figure, axes, title, path)
+    # One legend outside the axes: a colour per run, a line style per signal.
+    runs = [Line2D([], [], color=color, label=label) for label, color in zip(traces, colors)]
+    styles = [Line2D([], [], color="0.3", linestyle="-", label=SOLID_SIGNALS),
+              Line2D([], [], color="0.3", linestyle="--", label=DASHED_SIGNALS),
+              Line2D([], [], color="k", linestyle=":", label="r (reference)")]
+    figure.legend(handles=runs + styles, loc="outside lower center", ncol=2, fontsize=7, frameon=False)
+    if title:
+        figure.suptitle(title, fontsize=10)
+    if path is not None:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        figure.savefig(path, dpi=110)
+    return figure

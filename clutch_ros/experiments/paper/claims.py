@@ -301,7 +301,7 @@ def _trace_difference(a: RunResult, b: RunResult) -> tuple[float, float, float]:
 
 def _claim_fig4_horizon(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
     pairs = [("fig4_empc_n2", k) for k in res.results
-             if k.startswith("fig4_empc_n") and k != "fig4_empc_n2" and not k.endswith("_extended")]
+             if k.startswith("fig4_empc_n") and k != "fig4_empc_n2" and not k.endswith(("_extended", "_paper"))]
     pairs += [("fig4_mpc_n2", k) for k in res.results
               if k.startswith("fig4_mpc_n") and k != "fig4_mpc_n2" and not k.endswith("_extended")]
     lines, verdicts = [], []
@@ -498,29 +498,45 @@ def _flag_counts(result: RunResult) -> str:
             f"lock-up {_t(m['lockup_time_s'])}")
 
 
+def _constraint_counts(result: RunResult) -> str:
+    m = result.metrics
+    return (f"engine {_f(m['engine_floor_violation_s'])} s under w_e,min (at most "
+            f"{_f(m['engine_floor_violation_max_rpm'])} rpm under), slack active in {m['slack_active_steps']} steps")
+
+
 def _claim_disturbance(res: _Results, extra: dict[str, Any]) -> tuple[str, str]:
     step = f"{DISTURBANCE_TORQUE:g}"
-    lines, shares = [], []
-    undisturbed = 0.0
-    for key in ("dist_empc", f"dist_empc_plus{step}", f"dist_empc_minus{step}"):
+    lines, hard_shares, soft_used = [], [], []
+    for key in (f"dist_mpc_hard_plus{step}", f"dist_mpc_hard_minus{step}"):
         result = res.get(key)
         if result is None:
             lines.append(res.why_missing(key))
             continue
-        lines.append(f"{key}: {_flag_counts(result)}")
         m = result.metrics
-        share = (m["infeasible_steps"] + m["fallback_steps"]) / len(result.trace)
-        if key == "dist_empc":
-            undisturbed = share
-        else:
-            shares.append(share)
-    for key in (f"dist_mpc_plus{step}", f"dist_mpc_minus{step}", f"dist_pwlq_plus{step}", f"dist_pwlq_minus{step}"):
+        hard_shares.append(m["infeasible_steps"] / len(result.trace))  # type: ignore[arg-type]
+        lines.append(f"{key}: {_flag_counts(result)}; {_constraint_counts(result)}")
+    for key in ("dist_empc", f"dist_empc_plus{step}", f"dist_empc_minus{step}", f"dist_mpc_plus{step}",
+                f"dist_mpc_minus{step}"):
         result = res.get(key)
-        lines.append(f"{key}: {_flag_counts(result)}" if result is not None else res.why_missing(key))
-    if not shares:
-        verdict = res.missing_verdict(f"dist_empc_plus{step}", f"dist_empc_minus{step}")
+        if result is None:
+            lines.append(res.why_missing(key))
+            continue
+        m = result.metrics
+        if key != "dist_empc":
+            soft_used.append(m["slack_active_steps"] > 0 or m["engine_floor_violation_max_rpm"] > 0.0)
+        lines.append(f"{key}: {_flag_counts(result)}; {_constraint_counts(result)}")
+    for key in (f"dist_pwlq_plus{step}", f"dist_pwlq_minus{step}"):
+        result = res.get(key)
+        lines.append(f"{key}: {_constraint_counts(result)}" if result is not None else res.why_missing(key))
+    if not hard_shares:
+        verdict = res.missing_verdict(f"dist_mpc_hard_plus{step}", f"dist_mpc_hard_minus{step}")
         return verdict, f"mu {DISTURBANCE_MU:g}: " + "; ".join(lines)
-    verdict = SUPPORTED if min(shares) >= 0.05 else PARTLY if max(shares) > undisturbed else CONTRADICTED
+    if min(hard_shares) >= 0.05:
+        verdict = SUPPORTED
+    elif max(hard_shares) > 0.0 or any(soft_used):
+        verdict = PARTLY
+    else:
+        verdict = CONTRADICTED
     return verdict, f"mu {DISTURBANCE_MU:g}: " + "; ".join(lines)
 
 
@@ -617,8 +633,10 @@ CLAIMS: tuple[tuple[str, str, str, ClaimFunction], ...] = (
     ("compute", "Sec. 5: PWLQ is much faster to compute than explicit MPC.",
      "supported if the explicit MPC's median step time is at least 10 times the PWLQ's", _claim_compute),
     ("disturbance", "Sec. 3.3.2: under disturbances the explicit MPC is very often infeasible.",
-     f"supported if at least 5 % of the steps are infeasible or fall back in each of the +/-{DISTURBANCE_TORQUE:g} Nm "
-     "engine torque step runs; contradicted if no step run has a larger share than the run without a step",
+     f"with the paper's hard state constraints (online MPC, slack off): supported if at least 5 % of the steps are "
+     f"infeasible in each of the +/-{DISTURBANCE_TORQUE:g} Nm engine torque step runs; partly if some are, or if the "
+     "softened MPC needs its slack or goes under w_e,min in a step run (engine_floor_violation_s, "
+     "slack_active_steps); contradicted otherwise",
      _claim_disturbance),
     ("unstable-100hz", "Our measurement: the published PWLQ gains are unstable when sampled at 100 Hz.",
      "supported if the ZOH spectral radius of the published slip loop at 100 Hz exceeds 1", _claim_unstable),

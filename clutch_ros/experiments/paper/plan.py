@@ -19,6 +19,7 @@ from clutch_ros.analysis.sim import StepDisturbance, simulate
 from clutch_ros.core.params import DrivelineParams
 from clutch_ros.core.provenance import DATA_DIR
 from clutch_ros.core.trace import RunTrace
+from clutch_ros.mpc.problem import PAPER_DESIGN
 
 EXPERIMENTS: tuple[str, ...] = ("fig4", "fig5", "fig6", "fig8", "low_mu", "disturbance", "stability")
 """Experiment names, in report order (the values ``--only`` accepts)."""
@@ -30,6 +31,12 @@ DISTURBANCE_MU = 0.3
 DISTURBANCE_TORQUE = 10.0
 """Engine torque step of the disturbance runs (Nm), applied with both signs."""
 DISTURBANCE_START = 0.2
+
+ONLINE_HORIZONS = (8, 20, 50)
+"""Horizons of the online MPC compared with N = 2 in Fig. 4's horizon remark (the paper names N = 50)."""
+
+PAPER_PARTITION = "empc_n2_paper.npz"
+"""The packaged explicit partition of the paper's weights (:data:`~clutch_ros.mpc.problem.PAPER_DESIGN`)."""
 """Start of the engine torque steps (s after the launch start)."""
 ZOH_RATES_HZ: tuple[int, ...] = (100, 200, 1000, 10000)
 COMFORT_JERK = 10.0
@@ -146,13 +153,17 @@ def plan_runs(*, quick: bool) -> dict[str, list[Run]]:
 
     explicit = explicit_partitions()
     longest = _horizon_limit()
-    fig4 = [Run("fig4_empc_n2", "explicit MPC N=2 (paper)", "empc", NOMINAL_MU, d.mpc, options=(("horizon", 2),))]
+    fig4 = [Run("fig4_empc_n2", "explicit MPC N=2", "empc", NOMINAL_MU, d.mpc, options=(("horizon", 2),))]
+    paper_file = DATA_DIR / PAPER_PARTITION
+    if paper_file.exists():
+        fig4.append(Run("fig4_empc_n2_paper", "explicit MPC N=2, paper weights", "empc", NOMINAL_MU, d.mpc,
+                        options=(("horizon", 2), *sorted(PAPER_DESIGN.items()), ("partition_file", str(paper_file)))))
     fig4 += [Run(f"fig4_empc_n{n}", f"explicit MPC N={n}", "empc", NOMINAL_MU, d.mpc,
                  options=(("horizon", n), ("partition_file", str(path))))
              for n, path in explicit.items() if n > 2]
     fig4.append(Run("fig4_mpc_n2", "online MPC N=2", "mpc", NOMINAL_MU, d.mpc, options=(("horizon", 2),)))
-    fig4.append(Run(f"fig4_mpc_n{longest}", f"online MPC N={longest}", "mpc", NOMINAL_MU, d.mpc,
-                    options=(("horizon", longest),)))
+    fig4 += [Run(f"fig4_mpc_n{n}", f"online MPC N={n}", "mpc", NOMINAL_MU, d.mpc, options=(("horizon", n),))
+             for n in sorted({*ONLINE_HORIZONS, longest}) if n <= longest]
     # The paper tested its explicit MPC on the extended vehicle model (section 3.3.2).
     fig4 += [Run(f"fig4_{name}_n2_extended", f"{word} MPC N=2, extended plant", name, NOMINAL_MU, d.mpc,
                  options=(("horizon", 2),), plant_model="extended")
@@ -170,6 +181,11 @@ def plan_runs(*, quick: bool) -> dict[str, list[Run]]:
             step = sign * DISTURBANCE_TORQUE
             dist.append(Run(f"dist_{controller}_{word}{DISTURBANCE_TORQUE:g}", f"{name}, {step:+g} Nm",
                             controller, DISTURBANCE_MU, duration, engine_step=step))
+    # The paper's formulation has hard state constraints: the same online MPC with the slack off.
+    for sign, word in ((1.0, "plus"), (-1.0, "minus")):
+        step = sign * DISTURBANCE_TORQUE
+        dist.append(Run(f"dist_mpc_hard_{word}{DISTURBANCE_TORQUE:g}", f"online MPC, hard constraints, {step:+g} Nm",
+                        "mpc", DISTURBANCE_MU, d.mpc, engine_step=step, options=(("soft_constraints", False),)))
     runs["disturbance"] = dist
     return runs
 
