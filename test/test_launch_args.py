@@ -87,7 +87,8 @@ def test_launch_arguments_win_over_every_params_file(ros_peer, tmp_path, files):
     try:
         values = node.settings.values
         assert values.mode == "lockstep" and values.duration == 2.0
-        assert values.command_timeout == LOCKSTEP_COMMAND_TIMEOUT
+        # The user's 50 ms is raised to the lock-step least, whoever starts the plant.
+        assert values.command_timeout == 0.05 and node.guard.timeout_ns == round(LOCKSTEP_COMMAND_TIMEOUT * 1e9)
         assert node.physics.values.clutch_mu == 0.3
         # Not a launch argument here: the user's plant section decides.
         assert node.physics.values.initial_engine_speed == 150.0
@@ -100,7 +101,7 @@ def test_launch_arguments_win_over_every_params_file(ros_peer, tmp_path, files):
     try:
         values = node.settings.values
         assert values.mode == "realtime" and values.open_loop and values.wait_for_subscribers == 1
-        assert values.command_timeout == 0.05  # no lock-step time-out is set in real time
+        assert node.guard.timeout_ns == 50_000_000  # the user's time-out holds in real time
         assert node.physics.values.initial_engine_speed == pytest.approx(1800.0 * RPM)
     finally:
         node.destroy_node()

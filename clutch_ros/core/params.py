@@ -288,6 +288,11 @@ class DrivelineParams(ParamsBase):
         return self.engine_torque_max * fs[-1]
 
 
+LOCKSTEP_COMMAND_TIMEOUT = 1.0
+"""Least fail-safe time-out (s, wall clock) of a lock-step plant: one a loaded machine meets, so that a
+lock-step run does not depend on how fast the controller happened to answer."""
+
+
 @dataclasses.dataclass(frozen=True)
 class PlantNodeParams(ParamsBase):
     """How the plant node runs: clocking, fail-safe and start-up."""
@@ -298,7 +303,8 @@ class PlantNodeParams(ParamsBase):
                      "lockstep: advance one sample when the command for the current sample arrives",
                      choices=("realtime", "lockstep"), read_only=True)
     command_timeout: float = spec(0.05, "time without a valid command after which the fail-safe opens the clutch "
-                                  "(wall clock, in both modes)", unit="s", lo=0.001, hi=10.0)
+                                  "(wall clock); in lockstep at least 1 s, which a loaded machine meets",
+                                  unit="s", lo=0.001, hi=10.0)
     duration: float = spec(0.0, "simulated time after which the plant stops and the node exits; 0 runs until stopped",
                            unit="s", lo=0.0, hi=86400.0)
     open_loop: bool = spec(False, "drive the plant with the built-in open-loop launch profile instead of /clutch/command")

@@ -35,7 +35,7 @@ import yaml
 
 from clutch_ros.analysis.configuration import check_duration
 from clutch_ros.control.base import strategy_names
-from clutch_ros.core.params import RPM, ParameterError
+from clutch_ros.core.params import LOCKSTEP_COMMAND_TIMEOUT, RPM, ParameterError
 from clutch_ros.core.topics import TOPICS
 
 __all__ = ["LAUNCH_ARGUMENTS", "LOCKSTEP_COMMAND_TIMEOUT", "NODE_ORDER", "LaunchArgument", "LaunchArgumentError",
@@ -45,8 +45,6 @@ __all__ = ["LAUNCH_ARGUMENTS", "LOCKSTEP_COMMAND_TIMEOUT", "NODE_ORDER", "Launch
 NODE_ORDER = ("recorder", "reference", "controller", "plant")
 """Start order; the stop order is the reverse, with the plant ending by itself."""
 
-LOCKSTEP_COMMAND_TIMEOUT = 1.0
-"""Fail-safe time-out (s, wall clock) the launch gives a lock-step plant."""
 
 
 class LaunchArgumentError(ParameterError):
@@ -173,10 +171,6 @@ def node_parameters(settings: LaunchSettings, bag: str | Path, version: str) -> 
     plant: dict[str, Any] = {"mode": settings.mode, "duration": float(settings.duration),
                              "plant_model": settings.plant, "open_loop": settings.open_loop,
                              "wait_for_subscribers": 1 if settings.open_loop else 2}
-    if settings.mode == "lockstep":
-        # In lock-step the time-out is wall-clock: a loaded machine must not turn a
-        # slow answer into a fail-safe step and so change the simulated launch.
-        plant["command_timeout"] = LOCKSTEP_COMMAND_TIMEOUT
     if settings.mu is not None:
         plant["clutch_mu"] = float(settings.mu)
     if settings.engine_rpm is not None:

@@ -17,7 +17,7 @@ from std_srvs.srv import Trigger
 from clutch_ros.analysis.configuration import NODE_PARAMETERS
 from clutch_ros.analysis.sim import StepDisturbance
 from clutch_ros.control.failsafe import FOREIGN_WRITER, CommandGuard
-from clutch_ros.core.params import DrivelineParams, PlantNodeParams
+from clutch_ros.core.params import LOCKSTEP_COMMAND_TIMEOUT, DrivelineParams, PlantNodeParams
 from clutch_ros.plant.driveline import Driveline, open_loop_profile
 from clutch_ros.ros import messages
 from clutch_ros.ros.ros_params import ParameterSet, check_parameter_names
@@ -26,6 +26,15 @@ from clutch_ros.ros.writers import BoundWriter
 
 OPEN_LOOP_PACE = 0.1
 """Wall time per sample of an open-loop lock-step run, as a fraction of the sample time."""
+
+
+def command_timeout_ns(values: PlantNodeParams) -> int:
+    """The fail-safe time-out in force (ns): ``command_timeout``, in lock-step at least
+    :data:`~clutch_ros.core.params.LOCKSTEP_COMMAND_TIMEOUT` however the plant was started."""
+    timeout = values.command_timeout
+    if values.mode == "lockstep":
+        timeout = max(timeout, LOCKSTEP_COMMAND_TIMEOUT)
+    return round(timeout * 1e9)
 
 
 def make_disturbance(values: PlantNodeParams) -> StepDisturbance | None:
@@ -48,7 +57,7 @@ class PlantNode(Node):
         self.settings = ParameterSet(self, PlantNodeParams, group=settings, on_change=self._settings_changed)
         check_parameter_names(self)
         self.dt_ns = round(self.physics.values.sample_time * 1e9)
-        self.guard = CommandGuard(round(self.settings.values.command_timeout * 1e9))
+        self.guard = CommandGuard(command_timeout_ns(self.settings.values))
         qos = messages.LOCKSTEP_QOS if self.settings.values.mode == "lockstep" else messages.DATA_QOS
         self.pub_state = self.create_publisher(JointState, "/driveline/joint_states", qos)
         self.pub_clock = self.create_publisher(Clock, "/clock", qos)
@@ -144,7 +153,7 @@ class PlantNode(Node):
         self.get_logger().info(f"{', '.join(sorted(changed))} changed; takes effect at the next ~/reset")
 
     def _settings_changed(self, values: PlantNodeParams, changed: set[str]) -> None:
-        self.guard.timeout_ns = round(values.command_timeout * 1e9)
+        self.guard.timeout_ns = command_timeout_ns(values)
         self.disturbance = make_disturbance(values)
 
     def publish_launch(self) -> None:
@@ -187,7 +196,7 @@ class PlantNode(Node):
             was_failsafe = self.guard.failsafe
             command = self.guard.command(now_ns)
             if self.guard.failsafe and not was_failsafe:
-                self.get_logger().error(f"no valid command for {self.settings.values.command_timeout * 1e3:.0f} ms "
+                self.get_logger().error(f"no valid command for {self.guard.timeout_ns * 1e-6:.0f} ms "
                                         f"at t = {self.stamp_ns * 1e-9:.2f} s: fail-safe opens the clutch")
             elif was_failsafe and not self.guard.failsafe:
                 self.get_logger().info(f"valid commands again at t = {self.stamp_ns * 1e-9:.2f} s")
