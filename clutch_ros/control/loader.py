@@ -31,7 +31,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Collection, Mapping
+from collections.abc import Callable, Collection, Iterator, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -90,6 +90,23 @@ def preload(strategies: Collection[str] | None = None) -> float:
     return time.monotonic() - start
 
 
+@contextlib.contextmanager
+def _normal_policy_here() -> Iterator[None]:
+    """Run the block with the calling thread under SCHED_OTHER (a child process started in it inherits that)."""
+    try:
+        policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    except (AttributeError, OSError):
+        yield
+        return
+    _normal_scheduler()
+    try:
+        yield
+    finally:
+        if policy != os.SCHED_OTHER:
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(0, policy, param)
+
+
 def _normal_scheduler() -> None:
     """Put the calling thread under SCHED_OTHER: a build must never preempt the control path."""
     with contextlib.suppress(AttributeError, OSError):
@@ -110,8 +127,17 @@ def build_in_process(strategy: str, plant: DrivelineParams, options: Mapping[str
         The child failed or was ended; the message is the child's exception (type and text).
     """
     request = pickle.dumps((strategy, plant, dict(options)))
-    proc = subprocess.Popen([sys.executable, "-m", "clutch_ros.control.loader"], stdin=subprocess.PIPE,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    # The child leaves any real-time policy it inherits, and is niced, before its first import.
+    start = ("import os, runpy\n"
+             "try:\n"
+             "    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))\n"
+             f"    os.nice({BUILD_NICE})\n"
+             "except OSError:\n"
+             "    pass\n"
+             "runpy.run_module('clutch_ros.control.loader', run_name='__main__')\n")
+    with _normal_policy_here():
+        proc = subprocess.Popen([sys.executable, "-c", start], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE)
     assert proc.stdin is not None
     proc.stdin.write(request)
     proc.stdin.close()
@@ -259,10 +285,7 @@ _SWITCH_INTERVAL = _ShortSwitchInterval()
 
 
 def _child() -> int:
-    """Build the controller asked for on stdin and write it, pickled, to stdout."""
-    _normal_scheduler()
-    with contextlib.suppress(OSError):
-        os.nice(BUILD_NICE)
+    """Build the controller asked for on stdin and write it, pickled, to stdout (started niced, SCHED_OTHER)."""
     strategy, plant, options = pickle.loads(sys.stdin.buffer.read())
     try:
         reply = ("ok", make_controller(strategy, plant, options))
