@@ -2,11 +2,33 @@ rosbag2_bagfile_information:
   version: 9
   storage_identifier: mcap
   duration:
-    nanoseconds: 683649790
+    nanoseconds: 908517297
   starting_time:
-    nanoseconds_since_epoch: 1797226698859527877
-  message_count: 2409
+    nanoseconds_since_epoch: 1797449302625923601
+  message_count: 2410
   topics_with_message_count:
+  - topic_metadata:
+      name: /driveline/launch
+      type: diagnostic_msgs/msg/DiagnosticArray
+      serialization_format: cdr
+      offered_qos_profiles:
+      - history: unknown
+        depth: 0
+        reliability: reliable
+        durability: transient_local
+        deadline:
+          sec: 9223372036
+          nsec: 854775807
+        lifespan:
+          sec: 9223372036
+          nsec: 854775807
+        liveliness: automatic
+        liveliness_lease_duration:
+          sec: 9223372036
+          nsec: 854775807
+        avoid_ros_namespace_conventions: false
+      type_description_hash: RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e
+    message_count: 1
   - topic_metadata:
       name: /driveline/joint_states
       type: sensor_msgs/msg/JointState
@@ -190,9 +212,9 @@ rosbag2_bagfile_information:
   files:
   - path: empc_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797226698859527877
+      nanoseconds_since_epoch: 1797449302625923601
     duration:
-      nanoseconds: 683649790
-    message_count: 2409
+      nanoseconds: 908517297
+    message_count: 2410
   custom_data: null
   ros_distro: jazzy

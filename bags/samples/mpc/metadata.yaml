@@ -2,20 +2,20 @@ rosbag2_bagfile_information:
   version: 9
   storage_identifier: mcap
   duration:
-    nanoseconds: 616873009
+    nanoseconds: 2974087984
   starting_time:
-    nanoseconds_since_epoch: 1797226708735752602
-  message_count: 2409
+    nanoseconds_since_epoch: 1797449321386035957
+  message_count: 2410
   topics_with_message_count:
   - topic_metadata:
-      name: /driveline/joint_states
-      type: sensor_msgs/msg/JointState
+      name: /driveline/launch
+      type: diagnostic_msgs/msg/DiagnosticArray
       serialization_format: cdr
       offered_qos_profiles:
       - history: unknown
         depth: 0
         reliability: reliable
-        durability: volatile
+        durability: transient_local
         deadline:
           sec: 9223372036
           nsec: 854775807
@@ -27,10 +27,10 @@ rosbag2_bagfile_information:
           sec: 9223372036
           nsec: 854775807
         avoid_ros_namespace_conventions: false
-      type_description_hash: RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
-    message_count: 301
+      type_description_hash: RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e
+    message_count: 1
   - topic_metadata:
-      name: /clutch/command
+      name: /driveline/joint_states
       type: sensor_msgs/msg/JointState
       serialization_format: cdr
       offered_qos_profiles:
@@ -162,6 +162,28 @@ rosbag2_bagfile_information:
       type_description_hash: RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e
     message_count: 301
   - topic_metadata:
+      name: /clutch/command
+      type: sensor_msgs/msg/JointState
+      serialization_format: cdr
+      offered_qos_profiles:
+      - history: unknown
+        depth: 0
+        reliability: reliable
+        durability: volatile
+        deadline:
+          sec: 9223372036
+          nsec: 854775807
+        lifespan:
+          sec: 9223372036
+          nsec: 854775807
+        liveliness: automatic
+        liveliness_lease_duration:
+          sec: 9223372036
+          nsec: 854775807
+        avoid_ros_namespace_conventions: false
+      type_description_hash: RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e
+    message_count: 301
+  - topic_metadata:
       name: /controller/status
       type: diagnostic_msgs/msg/DiagnosticArray
       serialization_format: cdr
@@ -190,9 +212,9 @@ rosbag2_bagfile_information:
   files:
   - path: mpc_0.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797226708735752602
+      nanoseconds_since_epoch: 1797449321386035957
     duration:
-      nanoseconds: 616873009
-    message_count: 2409
+      nanoseconds: 2974087984
+    message_count: 2410
   custom_data: null
   ros_distro: jazzy

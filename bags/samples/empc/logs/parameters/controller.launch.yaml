@@ -1,0 +1,6 @@
+/**:
+  ros__parameters:
+    strategy: empc
+/controller:
+  ros__parameters:
+    strategy: empc

@@ -1,0 +1,6 @@
+/**:
+  ros__parameters:
+    strategy: mpc
+/controller:
+  ros__parameters:
+    strategy: mpc
