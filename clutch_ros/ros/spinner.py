@@ -5,18 +5,31 @@ The recorder needs the message info of every message at the rate of a lock-step 
 which neither of rclpy's single-threaded executors gives (rclpy 7.1.5): EventsExecutor
 raises SystemError on a callback that takes the info, and SingleThreadedExecutor
 falls behind (docs/ros.md). rclpy has no public wait set, so this loop builds one
-from ``rclpy.impl``: the one place in clutch_ros that uses rclpy's internals.
+from ``rclpy.impl`` (its wait set and the subscriptions' take): the one place in clutch_ros that
+uses rclpy's internals.
 """
 
 from __future__ import annotations
 
+import inspect
 import time
+from collections.abc import Callable
+from typing import Any
 
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerGuardCondition
 from rclpy.subscription import Subscription
+
+
+def _takes_info(callback: Callable[..., Any]) -> bool:
+    """Whether a subscription callback gets the message info too: rclpy's rule, callable with one argument or not."""
+    try:
+        inspect.signature(callback).bind(object())
+    except TypeError:
+        return True
+    return False
 
 
 class Spinner:
@@ -46,6 +59,7 @@ class Spinner:
         self._key: tuple[int, ...] = ()
         self._wait_set = None
         self._subscriptions: list[Subscription] = []
+        self._with_info: list[bool] = []
 
     def _refresh(self) -> None:
         """(Re)build the wait set when the node has gained or lost entities."""
@@ -56,6 +70,7 @@ class Spinner:
         if key == self._key and self._wait_set is not None:
             return
         self._key, self._subscriptions = key, subscriptions
+        self._with_info = [_takes_info(sub.callback) for sub in subscriptions]
         self._others = (services, clients, timers)
         self._wait_set = _rclpy.WaitSet(len(subscriptions), 1, len(timers), len(clients), len(services), 0,
                                         node.context.handle)
@@ -82,14 +97,14 @@ class Spinner:
         if not self.node.context.ok():
             raise ExternalShutdownException()
         ready = wait_set.get_ready_entities("subscription")
-        for sub in self._subscriptions:
+        for sub, with_info in zip(self._subscriptions, self._with_info):
             if sub.handle.pointer in ready:
                 taken = sub.handle.take_message(sub.msg_type, sub.raw)
                 if taken is not None:
-                    if sub._callback_type is Subscription.CallbackType.MessageOnly:
-                        sub.callback(taken[0])
-                    else:
+                    if with_info:
                         sub.callback(*taken)
+                    else:
+                        sub.callback(taken[0])
         others = (wait_set.get_ready_entities("service") or wait_set.get_ready_entities("client")
                   or wait_set.get_ready_entities("timer"))
         now = time.monotonic_ns()
