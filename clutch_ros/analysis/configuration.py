@@ -18,13 +18,11 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from clutch_ros.bag.recording import LIST_PARAMETERS, RecorderParams
 from clutch_ros.control.pi import PiParams
 from clutch_ros.control.reference import ReferenceParams
 from clutch_ros.control.supervisor import ControllerParams
-from clutch_ros.core.params import DrivelineParams, ParameterError, ParamsBase, PlantNodeParams
+from clutch_ros.core.params import DrivelineParams, ParameterError, ParamsBase, PlantNodeParams, read_params_document
 
 __all__ = [
     "DESIGN_MODEL_FIELDS", "REFERENCE_MODEL_FIELDS", "NODE_PARAMETERS", "ParameterGroup", "UnknownParameter",
@@ -159,12 +157,7 @@ def unknown_parameters(path: str | Path) -> list[UnknownParameter]:
     reported with an empty ``name``.
     """
     path = Path(path)
-    try:
-        document = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise ParameterError("params_file", f"no such file {str(path)!r}") from None
-    except yaml.YAMLError as exc:
-        raise ParameterError("params_file", f"{str(path)!r} is not valid YAML: {exc}") from None
+    document = read_params_document(path)
     if not isinstance(document, Mapping):
         return []
     found: list[UnknownParameter] = []

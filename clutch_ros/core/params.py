@@ -22,6 +22,7 @@ __all__ = [
     "DrivelineParams",
     "spec",
     "load_ros_params_file",
+    "read_params_document",
     "RPM",
 ]
 
@@ -88,7 +89,7 @@ class ParamsBase:
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
             meta = f.metadata
-            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[operator]
             if isinstance(default, bool):
                 if not isinstance(value, bool):
                     raise ParameterError(f.name, f"expected true or false, got {value!r}")
@@ -125,7 +126,8 @@ class ParamsBase:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(merged) - known)
         if unknown:
-            raise ParameterError(unknown[0], f"unknown parameter of {cls.__name__}; known are {', '.join(sorted(known))}")
+            raise ParameterError(unknown[0],
+                                 f"unknown parameter of {cls.__name__}; known are {', '.join(sorted(known))}")
         return cls(**merged)
 
     @classmethod
@@ -147,19 +149,24 @@ class ParamsBase:
         return dataclasses.replace(self, **changes)
 
 
+def read_params_document(path: str | Path) -> Any:
+    """The parsed YAML of a ROS 2 parameter file; a missing or broken file raises a ``params_file`` error."""
+    path = Path(path)
+    try:
+        return yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise ParameterError("params_file", f"no such file {str(path)!r}") from None
+    except yaml.YAMLError as exc:
+        raise ParameterError("params_file", f"{str(path)!r} is not valid YAML: {exc}") from None
+
+
 def load_ros_params_file(path: str | Path, node_name: str = "") -> dict[str, Any]:
     """Read the parameters of one node from a ROS 2 parameter YAML file.
 
     The wildcard section ``/**`` applies first, then the section of ``node_name``
     (with or without a leading slash), as the ROS 2 launch system merges them.
     """
-    path = Path(path)
-    try:
-        document = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise ParameterError("params_file", f"no such file {str(path)!r}") from None
-    except yaml.YAMLError as exc:
-        raise ParameterError("params_file", f"{str(path)!r} is not valid YAML: {exc}") from None
+    document = read_params_document(path)
     if document is None:
         return {}
     if not isinstance(document, dict):
@@ -181,7 +188,7 @@ class DrivelineParams(ParamsBase):
     """Physical parameters of the launch driveline.
 
     The reduced model of the paper (Table 1) plus the values it leaves open
-    (SPEC section 5): engine map, idle and stall, clutch actuator, torsion damper,
+    (docs/plant.md): engine map, idle and stall, clutch actuator, torsion damper,
     tyre and road loads. Inertias on the driveline side are referred to the wheel.
     """
 
@@ -189,7 +196,8 @@ class DrivelineParams(ParamsBase):
 
     # Table 1 of the paper.
     engine_inertia: float = spec(0.184, "engine inertia J_e", unit="kg m^2", lo=1e-3, hi=10.0)
-    driveline_inertia: float = spec(1.1828, "clutch and driveline inertia J_d, referred to the wheel", unit="kg m^2", lo=1e-3, hi=100.0)
+    driveline_inertia: float = spec(1.1828, "clutch and driveline inertia J_d, referred to the wheel", unit="kg m^2",
+                                    lo=1e-3, hi=100.0)
     wheel_inertia: float = spec(1.35, "inertia of the driven wheels J_w", unit="kg m^2", lo=1e-3, hi=100.0)
     vehicle_mass: float = spec(1145.0, "vehicle mass m; J_v = m R_w^2 + J_w", unit="kg", lo=50.0, hi=40000.0)
     wheel_radius: float = spec(0.281, "dynamic wheel radius R_w", unit="m", lo=0.1, hi=1.5)
@@ -200,7 +208,8 @@ class DrivelineParams(ParamsBase):
     engine_tau: float = spec(0.1, "engine torque time constant tau", unit="s", lo=1e-3, hi=2.0)
 
     # Clutch and actuator.
-    clutch_mu_nominal: float = spec(0.2, "friction coefficient the actuator assumes to map torque to normal force", unit="", lo=0.01, hi=2.0)
+    clutch_mu_nominal: float = spec(0.2, "friction coefficient the actuator assumes to map torque to normal force",
+                                    unit="", lo=0.01, hi=2.0)
     static_friction_ratio: float = spec(1.2, "static over dynamic friction mu_0 / mu", unit="", lo=1.0, hi=3.0)
     clutch_torque_max: float = spec(195.0, "maximum clutch torque capacity at nominal mu", unit="Nm", lo=1.0, hi=5000.0)
     clutch_rate_max: float = spec(780.0, "clutch torque-capacity rate limit", unit="Nm/s", lo=1.0, hi=1e5)
@@ -227,13 +236,15 @@ class DrivelineParams(ParamsBase):
     damper_stiffness_2: float = spec(1000.0, "torsion damper second-stage stiffness", unit="Nm/rad", lo=1.0, hi=1e6)
     damper_angle_1: float = spec(math.radians(3.0), "half-width of the damper first stage", unit="rad", lo=0.0, hi=1.0)
     damper_damping: float = spec(1.0, "viscous damping of the torsion damper", unit="Nms/rad", lo=0.0, hi=1000.0)
-    disc_inertia: float = spec(0.01, "inertia of the clutch disc friction side, engine side", unit="kg m^2", lo=1e-4, hi=1.0)
+    disc_inertia: float = spec(0.01, "inertia of the clutch disc friction side, engine side", unit="kg m^2", lo=1e-4,
+                               hi=1.0)
     tyre_b: float = spec(10.0, "Magic Formula stiffness factor B", unit="", lo=0.1, hi=100.0)
     tyre_c: float = spec(1.9, "Magic Formula shape factor C", unit="", lo=0.1, hi=5.0)
     tyre_d: float = spec(1.0, "Magic Formula peak factor D (road friction)", unit="", lo=0.01, hi=3.0)
     tyre_e: float = spec(0.97, "Magic Formula curvature factor E", unit="", lo=-10.0, hi=1.0)
     tyre_relaxation_length: float = spec(0.3, "tyre longitudinal relaxation length", unit="m", lo=0.01, hi=5.0)
-    drive_axle_load_fraction: float = spec(0.6, "share of the weight on the driven (front) axle", unit="", lo=0.05, hi=1.0)
+    drive_axle_load_fraction: float = spec(0.6, "share of the weight on the driven (front) axle", unit="", lo=0.05,
+                                           hi=1.0)
     drag_area: float = spec(0.65, "aerodynamic drag area c_w A", unit="m^2", lo=0.0, hi=20.0)
     air_density: float = spec(1.2, "air density rho", unit="kg/m^3", lo=0.0, hi=2.0)
     rolling_resistance: float = spec(0.012, "rolling resistance coefficient f_r", unit="", lo=0.0, hi=0.2)
@@ -241,11 +252,13 @@ class DrivelineParams(ParamsBase):
     gravity: float = spec(9.81, "gravitational acceleration g", unit="m/s^2", lo=0.0, hi=20.0)
 
     # Initial conditions of a launch.
-    initial_engine_speed: float = spec(2000 * RPM, "engine speed at the start of a launch", unit="rad/s", lo=0.0, hi=800.0)
+    initial_engine_speed: float = spec(2000 * RPM, "engine speed at the start of a launch", unit="rad/s", lo=0.0,
+                                       hi=800.0)
     initial_vehicle_speed: float = spec(0.0, "vehicle speed at the start of a launch", unit="m/s", lo=0.0, hi=60.0)
 
     # Sampling.
-    sample_time: float = spec(0.01, "sample time t_s of plant outputs and controller", unit="s", lo=1e-4, hi=0.1, read_only=True)
+    sample_time: float = spec(0.01, "sample time t_s of plant outputs and controller", unit="s", lo=1e-4, hi=0.1,
+                              read_only=True)
 
     def check(self) -> None:
         if len(self.engine_curve_speed) != len(self.engine_curve_factor):
@@ -307,7 +320,8 @@ class PlantNodeParams(ParamsBase):
                                   unit="s", lo=0.001, hi=10.0)
     duration: float = spec(0.0, "simulated time after which the plant stops and the node exits; 0 runs until stopped",
                            unit="s", lo=0.0, hi=86400.0)
-    open_loop: bool = spec(False, "drive the plant with the built-in open-loop launch profile instead of /clutch/command")
+    open_loop: bool = spec(False,
+                           "drive the plant with the built-in open-loop launch profile instead of /clutch/command")
     lockstep_speed_limit: float = spec(0.0, "in lock-step, the most times real time the plant may run (to watch a run, "
                                        "or give a slow observer time); 0 runs as fast as the controller answers",
                                        lo=0.0, hi=1000.0)
@@ -323,6 +337,6 @@ class PlantNodeParams(ParamsBase):
                                             unit="Nm", lo=-500.0, hi=500.0)
     disturbance_clutch_torque: float = spec(0.0, "offset added to the clutch torque demand the plant applies "
                                             "(the result stays >= 0)", unit="Nm", lo=-500.0, hi=500.0)
-    thread_priority: int = spec(50, "SCHED_FIFO priority of every thread of the plant process, the middleware's included; 0 keeps the "
-                                "normal scheduler. Needs CAP_SYS_NICE (or root); without it the node warns and "
-                                "runs normally", lo=0, hi=99)
+    thread_priority: int = spec(50, "SCHED_FIFO priority of every thread of the plant process, the middleware's "
+                                "included; 0 keeps the normal scheduler. Needs CAP_SYS_NICE (or root); without it "
+                                "the node warns and runs normally", lo=0, hi=99)
