@@ -38,7 +38,10 @@ from numpy.typing import NDArray
 from clutch_ros.mpc.problem import MpcProblem, SequenceProgram
 from clutch_ros.plant.pwa import SLIP
 
-__all__ = ["OnlineSolution", "OnlineSolver", "SEARCHES", "TIE_TOLERANCE", "pick_cheapest"]
+__all__ = ["DAQP_TOLERANCE", "OnlineSolution", "OnlineSolver", "SEARCHES", "TIE_TOLERANCE", "pick_cheapest"]
+
+DAQP_TOLERANCE = 1e-10
+"""Primal and dual feasibility tolerance of the DAQP solves."""
 
 TIE_TOLERANCE = 1e-9
 """Relative tolerance under which two sequence costs count as equal; the lower sequence index wins."""
@@ -79,9 +82,14 @@ def pick_cheapest(costs: NDArray[np.float64]) -> int:
 
 class _DaqpSequence:
     def __init__(self, prog: SequenceProgram) -> None:
+        import functools
+
         import daqp
 
-        self._solve = daqp.solve
+        # DAQP's default feasibility tolerances (1e-6 on the unit-norm rows) let the optimum drift by up to
+        # 5e-3 Nm in the first move where the 1-norm's epigraph rows are nearly parallel; these match the
+        # explicit solution to about 1e-9 Nm.
+        self._solve = functools.partial(daqp.solve, primal_tol=DAQP_TOLERANCE, dual_tol=DAQP_TOLERANCE)
         self.prog = prog
         self.H = np.ascontiguousarray(prog.H)
         self.G = np.ascontiguousarray(prog.G)
