@@ -167,7 +167,8 @@ def bench_horizon(horizon: int, partition_file: str | None, points_count: int, c
         "box_points": {"lookup": stats(lookup), "lookup_numpy_full_search": stats(lookup_numpy),
                        "online_daqp_direct": stats(online_daqp),
                        "online_highs_direct": stats(online_highs)},
-        "launch_points": {"lookup_warm_started": stats(lookup_traj), "lookup_numpy_warm_started": stats(lookup_numpy_traj),
+        "launch_points": {"lookup_warm_started": stats(lookup_traj),
+                          "lookup_numpy_warm_started": stats(lookup_numpy_traj),
                           "online_daqp_direct": stats(daqp_traj),
                           "online_highs_direct": stats(highs_traj)},
     }
@@ -182,7 +183,8 @@ def bench_horizon(horizon: int, partition_file: str | None, points_count: int, c
         cv.solve(sub[0])            # compile once, outside the timing
         cvx = timed(cv.solve, sub)
         result["box_points"]["online_cvxpy"] = stats(cvx)  # type: ignore[index]
-        ratios["box_cvxpy_over_lookup"] = float(np.median(cvx) / np.median(lookup[:: max(1, len(box) // cvxpy_count)][:cvxpy_count]))
+        sampled = lookup[:: max(1, len(box) // cvxpy_count)][:cvxpy_count]
+        ratios["box_cvxpy_over_lookup"] = float(np.median(cvx) / np.median(sampled))
     result["ratios_of_medians"] = {k: round(v, 1) for k, v in ratios.items()}
     return result
 

@@ -119,7 +119,8 @@ def print_core(result: dict[str, Any]) -> None:
         r = result[model]
         print(f"  {model:9s} step {r['step_median_us']:7.1f} us median, {r['step_p99_us']:7.1f} us p99 per "
               f"10 ms sample; launch {r['launch_median_ms']:7.2f} ms = {r['real_time_factor_median']:6.0f}x "
-              f"real time (best {r['real_time_factor_best']:.0f}x, by CPU time {r['real_time_factor_cpu_median']:.0f}x)")
+              f"real time (best {r['real_time_factor_best']:.0f}x, "
+              f"by CPU time {r['real_time_factor_cpu_median']:.0f}x)")
     ratio = result["extended"]["step_median_us"] / result["reduced"]["step_median_us"]
     verdict = "meets" if result["reduced_meets_target"] else "MISSES"
     print(f"  extended/reduced step time ratio {ratio:.1f}; reduced {verdict} the "

@@ -190,7 +190,8 @@ def test_direct_cdr_readers_agree_with_the_schema_decoder(wire_bytes: dict[str, 
     types = {t.name: t.type for t in TOPICS}
     factory = DecoderFactory()
     for schema_id, (name, items) in enumerate(wire_bytes.items(), start=1):  # the factory caches by schema id
-        schema = Schema(id=schema_id, name=types[name], encoding="ros2msg", data=message_definition(types[name]).encode())
+        schema = Schema(id=schema_id, name=types[name], encoding="ros2msg",
+                        data=message_definition(types[name]).encode())
         decode = factory.decoder_for("cdr", schema)
         for data in items:
             msg = decode(data)

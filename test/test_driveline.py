@@ -113,7 +113,7 @@ class ReferencePlant:
         while t_end - self.t > 1e-13:
             clutch = self.clutch
 
-            def f(t, x):
+            def f(t, x, clutch=clutch):
                 return reduced_rhs(x, u, clutch=clutch, engine=RUNNING, p=p)
 
             if clutch == STICK:
@@ -121,7 +121,7 @@ class ReferencePlant:
                           lambda t, x: self.static_capacity(x) + self.stuck_torque(x) + 1e-8]
             else:
                 s = 1.0 if clutch == SLIP_POSITIVE else -1.0
-                guards = [lambda t, x: s * (x[0] - x[1])]
+                guards = [lambda t, x, s=s: s * (x[0] - x[1])]
             for g in guards:
                 g.terminal, g.direction = True, -1
             sol = solve_ivp(f, (self.t, t_end), self.x, method="DOP853", rtol=1e-11, atol=1e-9, events=guards)
@@ -505,8 +505,8 @@ def test_extended_tends_to_the_reduced_model_when_stiff():
         x = np.array([getattr(s, name) for s in ext])
         y = np.array([getattr(s, name) for s in red])
         np.testing.assert_allclose(x, y, atol=0.01 * np.abs(y).max(), err_msg=name)
-    lock_ext = [e.time for e in a.events if e.kind == "lock"][0]
-    lock_red = [e.time for e in b.events if e.kind == "lock"][0]
+    lock_ext = next(e.time for e in a.events if e.kind == "lock")
+    lock_red = next(e.time for e in b.events if e.kind == "lock")
     assert abs(lock_ext - lock_red) < 2e-3
 
 

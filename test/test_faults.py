@@ -115,7 +115,8 @@ def controlled(log: str) -> bool:
     """The plant log shows commands arriving: control established, and no fail-safe since the last recovery."""
     if "under control from" not in log:
         return False
-    return log.rfind("fail-safe opens the clutch") < max(log.rfind("valid commands again"), log.rfind("under control from"))
+    return log.rfind("fail-safe opens the clutch") < max(log.rfind("valid commands again"),
+                                                         log.rfind("under control from"))
 
 
 def wait_until_controlled(proc, timeout: float) -> None:  # type: ignore[no-untyped-def]
@@ -204,7 +205,8 @@ def test_plant_and_controller_on_two_hosts_survive_a_cut_link(tmp_path):
         proc = subprocess.Popen(["ip", "netns", "exec", ns, "sh", "-c",
                                  'mount -t tmpfs tmpfs /dev/shm && exec "$0" "$@"',
                                  sys.executable, "-m", "clutch_ros", *args],
-                                stdout=open(logs[name], "w"), stderr=subprocess.STDOUT, env=env, start_new_session=True)
+                                stdout=open(logs[name], "w"),  # noqa: SIM115 - the child writes it until it ends
+                                stderr=subprocess.STDOUT, env=env, start_new_session=True)
         procs.append(proc)
         return proc
 
@@ -228,7 +230,6 @@ def test_plant_and_controller_on_two_hosts_survive_a_cut_link(tmp_path):
         hosts.link(up=False)
         time.sleep(1.5)
         hosts.link(up=True)
-        restored = time.monotonic()
         assert plant.wait(timeout=90) == 0, logs["plant"].read_text()
         for proc in (controller, reference, recorder):
             proc.send_signal(2)
@@ -323,7 +324,8 @@ class Fuzzer:
         status = DiagnosticArray()
         status.header.stamp = messages.time_msg(self._stamp())
         status.status = [DiagnosticStatus(name=rng.choice(["plant", "controller", "x"]), values=[
-            KeyValue(key=rng.choice(["launch", "mode", "failsafe"]), value=rng.choice(["7", "-1", "nan", "", "x" * 300]))])]
+            KeyValue(key=rng.choice(["launch", "mode", "failsafe"]), value=rng.choice(["7", "-1", "nan", "",
+                                                                                       "x" * 300]))])]
         self.pubs["/driveline/status"].publish(status)
         self.pubs["/clock"].publish(Clock(clock=messages.time_msg(self._stamp())))
         self.pubs["/driver/pedal"].publish(Float64(data=_wild(rng)))

@@ -57,7 +57,7 @@ def _layer(name: str) -> str | None:
 def test_every_module_belongs_to_a_layer() -> None:
     for path in _modules():
         parts = path.relative_to(PACKAGE).parts
-        assert len(parts) == 1 and path.stem in TOP_LEVEL or parts[0] in ALLOWED, path
+        assert (len(parts) == 1 and path.stem in TOP_LEVEL) or parts[0] in ALLOWED, path
 
 
 @pytest.mark.parametrize("layer", sorted(ALLOWED))

@@ -109,7 +109,7 @@ def test_a_row_that_never_holds_is_degenerate() -> None:
     grad[0, d] = -2.0  # the multiplier of row 0 is then 1
     box_A, box_b = np.vstack([np.eye(d), -np.eye(d)]), np.ones(2 * d)
     active = np.array([0], dtype=np.int64)
-    status, A, b, crossing, Z, z0 = affine.active_set_rows(H, G, np.column_stack([S, [1.0, 1.0]]), grad, active,
+    status, A, _b, crossing, Z, z0 = affine.active_set_rows(H, G, np.column_stack([S, [1.0, 1.0]]), grad, active,
                                                            box_A, box_b)
     assert status == affine.OK
     assert crossing == 0 and A.shape[0] == 2 * d  # the multiplier and the other bound do not depend on th

@@ -25,7 +25,7 @@ def run(strategy: str, *, mu: float, engine_disturbance: float = 0.0, duration: 
     sample = driveline.reset()
     rec: dict[str, list] = {k: [] for k in ("t", "w_e", "slip", "u", "demand", "command", "locked", "fallback",
                                             "infeasible")}
-    for k in range(int(round(duration / design.sample_time)) + 1):
+    for _ in range(int(round(duration / design.sample_time)) + 1):
         y = sample.measurement()
         out = supervisor.step(y, generator.sample(sample.stamp_ns))
         rec["t"].append(y.time)

@@ -110,7 +110,7 @@ def test_start_outside_and_empty_set() -> None:
 def test_facet_extreme_matches_highs() -> None:
     rng = np.random.default_rng(3)
     A, b = _polytope(rng, 40)
-    status, _, _, _, _, radii, points = region_facets(A, b, np.zeros(D))
+    _status, _, _, _, _, radii, points = region_facets(A, b, np.zeros(D))
     for k in np.flatnonzero(radii > 1e-3)[:8]:
         direction = rng.normal(size=D)
         direction -= (direction @ A[k]) * A[k]
@@ -210,7 +210,7 @@ def test_packed_regions_find_what_a_full_search_finds() -> None:
     assert found > 1000
     assert packed.holding(12345, -1, np.zeros(D)) == -1
     # Every full block of 64 was searched, so its box is the box around its entries' boxes.
-    ids, boxes, count, blocks = packed.ids[1]
+    _ids, boxes, count, blocks = packed.ids[1]
     assert count > 5 * BLOCK
     for j in range(count // BLOCK):
         within = boxes[j * BLOCK:(j + 1) * BLOCK]

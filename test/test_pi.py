@@ -67,7 +67,8 @@ def test_speed_reference_is_the_largest_of_launch_idle_and_clutch_speed() -> Non
     for (engine, clutch, launch), error_rpm in cases:
         controller = PiController(PLANT, **params)
         out = controller.step(measurement(engine, clutch), reference(launch_rpm=launch))
-        assert out.command.clutch_torque == pytest.approx(min(error_rpm * RPM, PLANT.clutch_rate_max * PLANT.sample_time))
+        assert out.command.clutch_torque == pytest.approx(min(error_rpm * RPM,
+                                                              PLANT.clutch_rate_max * PLANT.sample_time))
     # with the engine below its reference the clutch opens
     controller = PiController(PLANT, **params)
     assert controller.step(measurement(1500, 0), reference(launch_rpm=1800)).command.clutch_torque == 0.0

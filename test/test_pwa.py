@@ -109,7 +109,7 @@ def test_zoh_matches_integrated_continuous_model(kind, mode):
         if mode == 1:
             x0[1 if kind == "mpc" else 0] = 0.0
         u0 = u_base * (1.0 + 0.3 * rng.standard_normal(u_base.size))
-        sol = solve_ivp(lambda t, x: _model_rhs(kind, mode, x, u0, p), (0.0, dt), x0,
+        sol = solve_ivp(lambda t, x, u0=u0: _model_rhs(kind, mode, x, u0, p), (0.0, dt), x0,
                         method="DOP853", rtol=1e-12, atol=1e-12)
         expected = sol.y[:, -1]
         predicted = discrete.modes[mode].A @ x0 + discrete.modes[mode].B @ u0

@@ -221,7 +221,7 @@ def test_integral_controller_needs_the_integral_section(tmp_path: Path) -> None:
     path = tmp_path / "gains.json"
     path.write_text(json.dumps(document))
     PwlqController(PLANT, gains_file=path)
-    with pytest.raises(GainsFileError, match="no 'gains.integral'"):
+    with pytest.raises(GainsFileError, match=r"no 'gains\.integral'"):
         IntegralPwlqController(PLANT, gains_file=path)
 
 
@@ -289,7 +289,7 @@ def test_integral_action_and_clamping_anti_windup() -> None:
     assert controller.z1 == pytest.approx(PLANT.sample_time * 30.0)
     second = controller.step(y, ref)
     n = 5
-    a, b = controller.gains.integral  # type: ignore[misc]
+    _a, b = controller.gains.integral  # type: ignore[misc]
     assert second.command.engine_torque - first.command.engine_torque == pytest.approx(b[n] * 0.3, rel=1e-9)
     # the engine request saturated low: a step that would push it further down is not integrated
     controller.reset()
@@ -381,7 +381,7 @@ def test_low_friction_needs_integral_action() -> None:
 
 @pytest.mark.parametrize("name", ["pwlq", "pwlq_integral"])
 def test_extended_plant_locks_without_stalling(name: str) -> None:
-    metrics, rms, final = _launch(name, plant_model="extended")
+    metrics, _rms, _final = _launch(name, plant_model="extended")
     assert metrics["lockup_time_s"] is not None and metrics["lockup_time_s"] < 1.5
     assert not metrics["stalled"] and metrics["min_engine_rpm"] > 600.0
 

@@ -29,7 +29,7 @@ def _central(f, x: float, h: float) -> float:
 def test_smoothstep_derivatives_match_finite_differences(sigma: float) -> None:
     h = 1e-6
     for order in range(3):
-        numeric = _central(lambda s: smoothstep7(s)[order], sigma, h)
+        numeric = _central(lambda s, order=order: smoothstep7(s)[order], sigma, h)
         assert numeric == pytest.approx(smoothstep7(sigma)[order + 1], rel=1e-6, abs=1e-6)
 
 
@@ -54,8 +54,10 @@ def test_s_curve_reaches_target_with_analytic_peak_rate() -> None:
     assert np.abs(values[:, 2]).max() == pytest.approx(7.5132 * 1000.0 / 0.64, rel=1e-4)
     # each derivative integrates to the one below it (trapezoid on a fine grid)
     for order in range(3):
-        integral = np.concatenate([[0.0], np.cumsum(0.5 * (values[1:, order + 1] + values[:-1, order + 1]) * np.diff(t))])
-        np.testing.assert_allclose(integral, values[:, order] - values[0, order], atol=1e-3 * max(1.0, np.abs(values[:, order]).max()))
+        integral = np.concatenate([[0.0], np.cumsum(0.5 * (values[1:, order + 1] + values[:-1,
+                                                                                          order + 1]) * np.diff(t))])
+        scale = max(1.0, np.abs(values[:, order]).max())
+        np.testing.assert_allclose(integral, values[:, order] - values[0, order], atol=1e-3 * scale)
 
 
 def test_s_curve_stretches_to_respect_the_limits() -> None:
@@ -98,7 +100,8 @@ def test_default_reference_is_within_what_the_engine_sustains() -> None:
     params = ReferenceParams()
     gen = ReferenceGenerator(params, PLANT)
     final = gen.evaluate(10.0)[0]
-    locked_engine_torque = final * (PLANT.locked_inertia + PLANT.vehicle_inertia) / (PLANT.gear_ratio * PLANT.vehicle_inertia)
+    inertia = PLANT.locked_inertia + PLANT.vehicle_inertia
+    locked_engine_torque = final * inertia / (PLANT.gear_ratio * PLANT.vehicle_inertia)
     assert 1000.0 <= final <= 1500.0
     assert locked_engine_torque < 0.9 * PLANT.engine_torque_max
     assert 0.5 <= gen.duration <= 1.0
@@ -122,7 +125,8 @@ def test_pedal_profile_follows_the_target_within_its_limits() -> None:
     # the states are the derivatives of each other (integrate with the trapezoid rule)
     t = np.array(stamps) * 1e-9
     for order in range(3):
-        integral = np.concatenate([[0.0], np.cumsum(0.5 * (values[1:, order + 1] + values[:-1, order + 1]) * np.diff(t))])
+        integral = np.concatenate([[0.0], np.cumsum(0.5 * (values[1:, order + 1] + values[:-1,
+                                                                                          order + 1]) * np.diff(t))])
         scale = np.abs(values[:, order]).max()
         np.testing.assert_allclose(integral, values[:, order], atol=2e-3 * scale)
 

@@ -171,10 +171,7 @@ def continuous_reference(*, controller: str = "pwlq_paper", plant: DrivelinePara
               and abs(carried) <= static_gain * demand):
             x[0] = x[1] = (p.engine_inertia * w_e + clutch_side * w_c) / (p.engine_inertia + clutch_side)
             stuck = True
-        if stuck:
-            transmitted = carried
-        else:
-            transmitted = gain * demand * (1.0 if x[0] > x[1] else -1.0)
+        transmitted = carried if stuck else gain * demand * (1.0 if x[0] > x[1] else -1.0)
         if abs(x[0] - x[1]) < band:
             band_since = t_next if band_since is None else band_since
             if clamp_start is None and t_next - band_since >= confirm - 1e-12:

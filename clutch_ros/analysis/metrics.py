@@ -316,8 +316,8 @@ def launch_metrics(trace: Any, *, lock_band: float | None = None, stall_speed: f
         :class:`~clutch_ros.core.params.DrivelineParams`. A
         trace whose ``stalled`` flags are set counts as stalled as well.
     wheel_radius : float, optional
-        R_w (m), from the metadata or the defaults like ``stall_speed``; used only when neither ``vehicle_accel`` nor ``vehicle_speed``
-        was recorded and the acceleration is derived from ``wheel_speed``.
+        R_w (m), from the metadata or the defaults like ``stall_speed``; used only when neither
+        ``vehicle_accel`` nor ``vehicle_speed`` was recorded and the acceleration is derived from ``wheel_speed``.
     jerk_window_s : float
         Window of the Savitzky-Golay jerk derivative (s), see :func:`jerk`.
     settle_delay_s : float

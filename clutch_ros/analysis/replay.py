@@ -142,7 +142,7 @@ def replay_against(trace: RunTrace, strategy: str, *, options: Mapping[str, Any]
                         engine_torque=float(trace.engine_torque[k]), clutch_torque=float(trace.clutch_torque[k]),
                         shaft_torque=float(trace.shaft_torque[k]))
 
-        def field(values: NDArray[np.float64]) -> float:
+        def field(values: NDArray[np.float64], k: int = k) -> float:
             return float(values[k]) if np.isfinite(values[k]) else 0.0
 
         ref = ReferenceSample(stamp_ns=int(stamps[k]), r=float(trace.reference[k]), r_d1=field(trace.reference_d1),
@@ -183,7 +183,8 @@ def format_comparison(summary: Mapping[str, Any], bag: Path) -> str:
 
 
 def parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="clutch_ros replay", description="Republish a bag, or replay its states against a controller.")
+    parser = argparse.ArgumentParser(prog="clutch_ros replay",
+                                     description="Republish a bag, or replay its states against a controller.")
     parser.add_argument("bag", type=Path, help="bag directory or .mcap file")
     play = parser.add_argument_group("republishing")
     play.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1)")

@@ -43,8 +43,8 @@ class ControllerParams(ParamsBase):
                                       unit="s", lo=0.001, hi=2.0)
     stall_guard_gain: float = spec(2.0, "clutch demand taken off per Nm of transmitted torque above the guard's "
                                    "limit", unit="", lo=0.0, hi=20.0)
-    thread_priority: int = spec(50, "SCHED_FIFO priority of every thread of the controller process (0 keeps the normal scheduler); "
-                                "ignored by headless runs", lo=0, hi=99)
+    thread_priority: int = spec(50, "SCHED_FIFO priority of every thread of the controller process (0 keeps the "
+                                "normal scheduler); ignored by headless runs", lo=0, hi=99)
     pwlq_gains_file: str = spec("", "PWLQ gains file from 'clutch_ros synthesize-pwlq'; empty for the packaged one")
     empc_file: str = spec("", "explicit MPC partition from 'clutch_ros build-empc'; empty for the packaged one")
     mpc_horizon: int = spec(EmpcConfig().horizon, "prediction horizon N of the online MPC (strategy mpc); the "
@@ -142,7 +142,8 @@ class Supervisor:
         self.guarding = False
         if self.locked or p.stall_guard_speed <= 0.0 or self._band_count:
             return clutch, engine
-        limit = y.engine_torque + self.plant.engine_inertia * (y.engine_speed - p.stall_guard_speed) / p.stall_guard_horizon
+        margin = y.engine_speed - p.stall_guard_speed
+        limit = y.engine_torque + self.plant.engine_inertia * margin / p.stall_guard_horizon
         excess = y.clutch_torque - limit
         if excess <= 0.0:
             return clutch, engine

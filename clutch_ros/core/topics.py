@@ -29,9 +29,11 @@ REFERENCE_FIELDS = (
 
 TOPICS: tuple[Topic, ...] = (
     Topic("/driveline/joint_states", "sensor_msgs/msg/JointState", "plant",
-          "100 Hz. velocity: w_e, w_c, w_wheel (rad/s); effort: T_e, transmitted T_c, T_s on 'wheel' (Nm); position: angles (rad)"),
+          "100 Hz. velocity: w_e, w_c, w_wheel (rad/s); effort: T_e, transmitted T_c, T_s on 'wheel' (Nm); "
+          "position: angles (rad)"),
     Topic("/clutch/command", "sensor_msgs/msg/JointState", "controller",
-          "effort of 'clutch': clutch torque demand (Nm, >= 0); effort of 'engine': engine torque request (Nm); stamp of the state it answers"),
+          "effort of 'clutch': clutch torque demand (Nm, >= 0); effort of 'engine': engine torque request (Nm); "
+          "stamp of the state it answers"),
     Topic("/clock", "rosgraph_msgs/msg/Clock", "plant", "simulation time, published each sample"),
     Topic("/driveline/reference", "sensor_msgs/msg/JointState", "reference",
           "position of 'shaft_torque' r (Nm) and its derivatives 'shaft_torque_d1..d3' (Nm/s, Nm/s^2, Nm/s^3), "

@@ -131,7 +131,8 @@ def reference(msg: JointState) -> tuple[ReferenceSample | None, str]:
                            engine_launch_speed=launch, pedal=pedal), ""
 
 
-def status_msg(stamp: int, name: str, values: Mapping[str, object], *, level: int = 0, message: str = "") -> DiagnosticArray:
+def status_msg(stamp: int, name: str, values: Mapping[str, object], *, level: int = 0,
+               message: str = "") -> DiagnosticArray:
     """A one-status ``DiagnosticArray`` with the given key-value pairs."""
     msg = DiagnosticArray()
     msg.header.stamp = time_msg(stamp)
@@ -150,7 +151,7 @@ def _text(value: object) -> str:
 
 
 def launch_counter(msg: DiagnosticArray) -> int | None:
-    """The plant's ``launch`` counter from a ``/driveline/launch`` or ``/driveline/status`` message, if it carries one."""
+    """The plant's ``launch`` counter from a ``/driveline/launch`` or ``/driveline/status`` message, if any."""
     for status in msg.status:
         if status.name != "plant" or status.hardware_id != "clutch_ros":
             continue

@@ -172,11 +172,11 @@ def write_report(out: Path, *, plan: Mapping[str, list[Run]], results: Mapping[s
         f"- package: clutch_ros {__version__}, git {git_revision() or 'unknown (not a git checkout)'}",
         f"- experiments: {', '.join(selected)}" + (" (quick: shortened runs)" if quick else ""),
         "",
-        f"The {loop_hz:g} Hz runs are headless (`clutch_ros.analysis.sim.simulate`): the same plant, reference, supervisor "
-        "and controller objects as the ROS nodes, in the loop order of a lock-step run, whose traces equal these "
-        "to 1e-9 (test/test_end_to_end.py). The plant is the reduced driveline (the extended one where a run says "
-        f"so) with the clutch actuator ({p.clutch_actuator_tau * 1e3:g} ms lag, {p.clutch_rate_max:g} Nm/s) and the "
-        f"engine lag ({p.engine_tau:g} s); the controller sees the nominal friction coefficient "
+        f"The {loop_hz:g} Hz runs are headless (`clutch_ros.analysis.sim.simulate`): the same plant, reference, "
+        "supervisor and controller objects as the ROS nodes, in the loop order of a lock-step run, whose traces "
+        "equal these to 1e-9 (test/test_end_to_end.py). The plant is the reduced driveline (the extended one where "
+        f"a run says so) with the clutch actuator ({p.clutch_actuator_tau * 1e3:g} ms lag, {p.clutch_rate_max:g} "
+        f"Nm/s) and the engine lag ({p.engine_tau:g} s); the controller sees the nominal friction coefficient "
         f"{p.clutch_mu_nominal:g} whatever the plant's is. The continuous-time reference runs the published PWLQ "
         f"gains without sampling (RK4 at {1.0 / CONTINUOUS_STEP:g} Hz, the law evaluated inside every stage, ideal "
         "clutch actuator): the paper's own setting.",
