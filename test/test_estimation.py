@@ -12,14 +12,7 @@ from filterpy.kalman import KalmanFilter
 from clutch_ros.analysis.sim import simulate
 from clutch_ros.core.params import DrivelineParams, ParameterError
 from clutch_ros.core.signals import Command, Measurement
-from clutch_ros.estimation import (
-    DrivelineEstimator,
-    EstimatorParams,
-    KalmanError,
-    estimate_trace,
-    predict,
-    update,
-)
+from clutch_ros.estimation import DrivelineEstimator, EstimatorParams, KalmanError, estimate_trace, predict, update
 from clutch_ros.estimation.hybrid import SLIP, STICK
 from clutch_ros.plant.sensors import SensorFault, SensorParams
 

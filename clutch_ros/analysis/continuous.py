@@ -11,11 +11,7 @@ import numpy as np
 from clutch_ros import __version__
 from clutch_ros.analysis.sim import design_parameters
 from clutch_ros.control.base import make_controller
-from clutch_ros.control.reference import (
-    ReferenceGenerator,
-    ReferenceParams,
-    launch_speed,
-)
+from clutch_ros.control.reference import ReferenceGenerator, ReferenceParams, launch_speed
 from clutch_ros.control.supervisor import ControllerParams
 from clutch_ros.core.params import DrivelineParams, ParameterError
 from clutch_ros.core.signals import Measurement, ReferenceSample

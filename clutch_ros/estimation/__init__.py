@@ -11,12 +11,7 @@
 May import: clutch_ros.core and clutch_ros.plant.
 """
 
-from clutch_ros.estimation.hybrid import (
-    DrivelineEstimator,
-    Estimate,
-    EstimatorHealth,
-    EstimatorParams,
-)
+from clutch_ros.estimation.hybrid import DrivelineEstimator, Estimate, EstimatorHealth, EstimatorParams
 from clutch_ros.estimation.kalman import KalmanError, predict, update
 from clutch_ros.estimation.offline import estimate_trace
 

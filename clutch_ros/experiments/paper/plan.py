@@ -10,10 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from clutch_ros.analysis.continuous import (
-    CONTINUOUS_STEP,
-    continuous_reference,
-)
+from clutch_ros.analysis.continuous import CONTINUOUS_STEP, continuous_reference
 from clutch_ros.analysis.metrics import launch_metrics
 from clutch_ros.analysis.sim import StepDisturbance, simulate
 from clutch_ros.core.params import DrivelineParams
