@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import NodeProcesses
+from conftest import NodeProcesses, wait_until
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
@@ -16,7 +18,7 @@ from clutch_ros.analysis.analyze import read_trace
 from clutch_ros.bag.reader import BagReader
 from clutch_ros.control.failsafe import WriterBinding, writer_node
 from clutch_ros.core.topics import REFERENCE_FIELDS
-from clutch_ros.ros import messages
+from clutch_ros.ros import domain_check, messages
 
 FIELDS = ("engine_speed", "clutch_speed", "wheel_speed", "engine_torque", "clutch_torque", "shaft_torque",
           "clutch_demand", "engine_request", "reference")
@@ -100,6 +102,10 @@ def test_a_second_controller_on_the_domain_makes_the_launch_refuse_naming_it(nod
 @pytest.mark.parametrize("topic", ["/driveline/reference", "/driver/pedal"])
 def test_a_stray_publisher_of_references_or_pedal_values_makes_the_launch_refuse(nodes, ros_peer, tmp_path, topic):
     ros_peer.node.create_publisher(JointState if topic == "/driveline/reference" else Float64, topic, 10)
+    # Already on the domain: wait until a probe process sees it (one created at the very moment of
+    # the check can be missed by it, and on a busy host discovery takes a few seconds).
+    probe = [sys.executable, "-m", "clutch_ros.ros.domain_check", "--settle", "0.5"]
+    assert wait_until(lambda: subprocess.run(probe, capture_output=True).returncode == domain_check.OCCUPIED, 60.0)
     proc = _launch(nodes, tmp_path / "refused", "--duration", "2.0")
     code = proc.wait(120)
     out = proc.output()
@@ -169,7 +175,10 @@ def test_a_controller_started_during_a_realtime_launch_is_refused(nodes, ros_pee
     bag = tmp_path / "realtime"
     proc = _launch(nodes, bag, "--duration", "10.0", "--mode", "realtime")
     assert ros_peer.spin_until(lambda: _plant_running(ros_peer), 120.0), proc.output()
-    rogue = nodes.start("controller", "--ros-args", "-p", "strategy:=pi", "-r", "__node:=rogue", name="rogue")
+    # Under the normal scheduler: a second SCHED_FIFO process starting up on two cores can stall
+    # the launch's own controller past the 50 ms time-out, which is not what this test is about.
+    rogue = nodes.start("controller", "--ros-args", "-p", "strategy:=pi", "-p", "thread_priority:=0",
+                        "-r", "__node:=rogue", name="rogue")
     assert ros_peer.spin_until(lambda: "rogue" in ros_peer.node.get_node_names(), 60.0), rogue.output()
     assert proc.alive() and _plant_running(ros_peer), "the rogue must join while the launch runs"
     metrics, out = _finished(proc)
@@ -195,10 +204,12 @@ def test_a_keystore_runs_each_node_under_its_enclave_with_security_enforced(tmp_
     from clutch_ros.ros import launcher
 
     args = launcher._parser().parse_args(["--keystore", str(tmp_path), "--controller", "pi"])
-    commands = launcher.node_arguments(args, tmp_path / "bag", {})
+    (tmp_path / "secured").mkdir()
+    commands = launcher.node_arguments(args, tmp_path / "bag", tmp_path / "secured")
     for name, argv in commands.items():
         assert argv[:4] == [name, "--ros-args", "--enclave", f"/clutch_ros/{name}"], argv
-    plain = launcher.node_arguments(launcher._parser().parse_args([]), tmp_path / "bag", {})
+    (tmp_path / "plain").mkdir()
+    plain = launcher.node_arguments(launcher._parser().parse_args([]), tmp_path / "bag", tmp_path / "plain")
     assert all("--enclave" not in argv for argv in plain.values())
     env = launcher.secure_environment({"ROS_DOMAIN_ID": "7"}, tmp_path)
     assert env["ROS_SECURITY_ENABLE"] == "true" and env["ROS_SECURITY_STRATEGY"] == "Enforce"

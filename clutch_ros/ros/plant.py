@@ -27,6 +27,9 @@ from clutch_ros.ros.writers import BoundWriter
 OPEN_LOOP_PACE = 0.1
 """Wall time per sample of an open-loop lock-step run, as a fraction of the sample time."""
 
+REBIND_SILENCE_NS = 500_000_000
+"""Wall time without a valid command from the bound controller, the fail-safe tripped, before another may bind."""
+
 
 def command_timeout_ns(values: PlantNodeParams) -> int:
     """The fail-safe time-out in force (ns): ``command_timeout``, in lock-step at least
@@ -117,12 +120,15 @@ class PlantNode(Node):
         """Whether a command of ``writer`` may be offered; counts and logs it as foreign otherwise.
 
         The binding moves to another writer only once the bound one has left the
-        graph or the fail-safe has tripped with its commands stale.
+        graph, or the fail-safe has tripped and the bound writer has sent no valid
+        command for :data:`REBIND_SILENCE_NS` (a stall of a loaded machine that
+        trips the fail-safe does not hand the plant to whoever answers next).
         """
         bound = self.command_writer
         if not bound.binding.is_foreign(writer):
             return True
-        stopped = self.guard.failsafe and self.guard.stale(now)
+        silent_ns = now - self.guard.received_at_ns if self.guard.received_at_ns is not None else REBIND_SILENCE_NS
+        stopped = self.guard.failsafe and self.guard.stale(now) and silent_ns >= REBIND_SILENCE_NS
         if stopped or bound.left():
             why = "the fail-safe has tripped" if stopped else "it has left the graph"
             self.get_logger().warning(f"writer {bound.describe(bound.writer)} no longer bound: {why}")
