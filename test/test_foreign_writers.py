@@ -61,6 +61,12 @@ def _plant_running(ros_peer) -> bool:  # type: ignore[no-untyped-def]
     return bool(ros_peer.node.get_publishers_info_by_topic("/driveline/joint_states"))
 
 
+def _wait_for_probe_to_see_an_occupant() -> None:
+    """Wait until a probe process sees something on the domain: the node under test is on it, for others too."""
+    probe = [sys.executable, "-m", "clutch_ros.ros.domain_check", "--settle", "0.5"]
+    assert wait_until(lambda: subprocess.run(probe, capture_output=True).returncode == domain_check.OCCUPIED, 60.0)
+
+
 @pytest.fixture(scope="module")
 def clean_lockstep(tmp_path_factory):  # type: ignore[no-untyped-def]
     """A clean lock-step launch of the defaults (pwlq, 6 s): the run the others must equal."""
@@ -85,6 +91,7 @@ def _assert_same_trace(trace, clean, atol: float = 1e-9) -> None:  # type: ignor
 def test_a_second_controller_on_the_domain_makes_the_launch_refuse_naming_it(nodes, ros_peer, tmp_path):
     rogue = nodes.start("controller", "--ros-args", "-p", "strategy:=pi", "-r", "__node:=rogue", name="rogue")
     assert ros_peer.spin_until(lambda: "rogue" in ros_peer.node.get_node_names(), 60.0), rogue.output()
+    _wait_for_probe_to_see_an_occupant()
     proc = _launch(nodes, tmp_path / "refused", "--duration", "2.0")
     code = proc.wait(120)
     out = proc.output()
@@ -104,8 +111,7 @@ def test_a_stray_publisher_of_references_or_pedal_values_makes_the_launch_refuse
     ros_peer.node.create_publisher(JointState if topic == "/driveline/reference" else Float64, topic, 10)
     # Already on the domain: wait until a probe process sees it (one created at the very moment of
     # the check can be missed by it, and on a busy host discovery takes a few seconds).
-    probe = [sys.executable, "-m", "clutch_ros.ros.domain_check", "--settle", "0.5"]
-    assert wait_until(lambda: subprocess.run(probe, capture_output=True).returncode == domain_check.OCCUPIED, 60.0)
+    _wait_for_probe_to_see_an_occupant()
     proc = _launch(nodes, tmp_path / "refused", "--duration", "2.0")
     code = proc.wait(120)
     out = proc.output()

@@ -26,8 +26,9 @@ LAUNCH_NODES = ("plant", "controller", "reference", "recorder")
 
 PROBE_NAME = "clutch_ros_domain_check"
 
-SETTLE = 1.5
-"""Seconds the check listens before it answers: discovery on one host takes a fraction of that."""
+SETTLE = 3.0
+"""Seconds the check listens before it answers. Discovery on one host mostly takes a fraction of a
+second, but on a loaded machine a probe listening for 1.5 s missed a running controller."""
 
 OCCUPIED = 3
 """Exit code of the check when the domain holds nodes or writers a launch would meet."""
