@@ -38,9 +38,10 @@ from clutch_ros.control.base import strategy_names
 from clutch_ros.core.params import LOCKSTEP_COMMAND_TIMEOUT, RPM, ParameterError
 from clutch_ros.core.topics import TOPICS
 
-__all__ = ["LAUNCH_ARGUMENTS", "LOCKSTEP_COMMAND_TIMEOUT", "NODE_ORDER", "LaunchArgument", "LaunchArgumentError",
-           "LaunchSettings", "node_arguments", "node_parameters", "plant_readiness_command", "readiness_command",
-           "ready_topics", "remove_empty_bag", "settings_from_namespace", "write_override_files"]
+__all__ = ["LAUNCH_ARGUMENTS", "LOCKSTEP_COMMAND_TIMEOUT", "LaunchArgument", "LaunchArgumentError", "LaunchSettings",
+           "NODE_ORDER", "node_arguments", "node_parameters",
+           "plant_readiness_command", "readiness_command", "ready_topics", "remove_empty_bag",
+           "settings_from_namespace", "write_override_files"]
 
 NODE_ORDER = ("recorder", "reference", "controller", "plant")
 """Start order; the stop order is the reverse, with the plant ending by itself."""
