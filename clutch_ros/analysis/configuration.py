@@ -33,7 +33,8 @@ __all__ = [
 DESIGN_MODEL_FIELDS: tuple[str, ...] = (
     "engine_inertia", "driveline_inertia", "wheel_inertia", "vehicle_mass", "wheel_radius", "shaft_stiffness",
     "shaft_damping", "gear_ratio", "engine_tau", "clutch_torque_max", "clutch_rate_max", "engine_torque_max",
-    "engine_torque_min", "engine_curve_speed", "engine_curve_factor", "idle_speed", "sample_time",
+    "engine_torque_min", "engine_curve_speed", "engine_curve_factor", "idle_speed", "clutch_actuator_tau",
+    "sample_time",
 )
 """The :class:`DrivelineParams` fields the controller reads: its strategies' design model and
 limits (``control/*.py``, ``mpc/problem.py``, ``plant/pwa.py``), the supervisor's limits and the
