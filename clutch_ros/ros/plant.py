@@ -290,7 +290,24 @@ def run_realtime(node: PlantNode, executor: Waiter) -> None:
     """A 100 Hz loop against absolute deadlines, holding the latest command between samples."""
     dt = node.dt_ns
     node.publish()
-    # The clock and the command time-out start once the first sample is out.
+    if not node.settings.values.open_loop:
+        # As in lock-step, the clock starts with the first answer: until the controller has
+        # answered the first sample (its first law evaluation can take longer than the time-out),
+        # the plant offers that sample again each time-out rather than count the wait as a fail-safe.
+        # An answer the guard rejects (a NaN, say) starts the clock too: the fail-safe is for that.
+        guard = node.guard
+        give_up = time.monotonic_ns() + round(node.settings.values.start_timeout * 1e9)
+        offered = time.monotonic_ns()
+
+        def answered() -> bool:
+            return guard.latest_stamp_ns >= 0 or guard.rejected_total > guard.rejected[FOREIGN_WRITER]
+
+        while node.context.ok() and not answered() and time.monotonic_ns() < give_up:
+            executor.spin_once(timeout_sec=guard.timeout_ns * 1e-9)
+            if not answered() and time.monotonic_ns() - offered > guard.timeout_ns:
+                node.publish()
+                offered = time.monotonic_ns()
+    # The clock and the command time-out start once the first sample is answered.
     deadline = time.monotonic_ns()
     node.guard.received_at_ns = deadline
     while node.context.ok() and not node.finished():
