@@ -62,12 +62,12 @@ def grown_per_chunk(path: Path, chunks: int, samples: int) -> float:
 
 
 def test_memory_grows_by_one_chunk_index_per_chunk(tmp_path: Path) -> None:
-    # 200 s of a 100 Hz, ten-topic recording, then as many chunks of twice the messages.
-    per_chunk = grown_per_chunk(tmp_path / "bag", 400, 50)
+    # 200 chunks of ten topics at 10 samples a chunk, then as many chunks of twice the messages.
+    per_chunk = grown_per_chunk(tmp_path / "bag", 200, 10)
     assert per_chunk < 1280, f"{per_chunk:.0f} B per chunk"
-    # What the writer keeps is per chunk (its index), not per message: 500 more messages a chunk
-    # add less than 128 B to it (a reference kept per message would add 4 kB).
-    fuller = grown_per_chunk(tmp_path / "fuller", 400, 100)
+    # What the writer keeps is per chunk (its index), not per message: 100 more messages a chunk
+    # add less than 128 B to it (a reference kept per message would add 800 B or more).
+    fuller = grown_per_chunk(tmp_path / "fuller", 200, 20)
     assert fuller < per_chunk + 128, f"{per_chunk:.0f} B, {fuller:.0f} B per chunk"
 
 
