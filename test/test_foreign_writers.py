@@ -146,8 +146,6 @@ def test_a_controller_started_during_a_lockstep_launch_is_refused_and_the_trace_
 
 @pytest.mark.ros
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason="in 2 of 5 runs the plant's trace differed from the clean run's from the "
-                   "second sample although all 602 stray references were refused; cause not found yet")
 def test_a_stray_reference_during_a_lockstep_launch_is_refused_and_the_trace_equals_the_clean_run(
         nodes, ros_peer, tmp_path, clean_lockstep):
     _, clean = clean_lockstep

@@ -45,6 +45,10 @@ class ControllerParams(ParamsBase):
                                    "limit", unit="", lo=0.0, hi=20.0)
     thread_priority: int = spec(50, "SCHED_FIFO priority of every thread of the controller process (0 keeps the "
                                 "normal scheduler); ignored by headless runs", lo=0, hi=99)
+    reference_writer_node: str = spec("reference", "node whose references the controller follows whenever it "
+                                      "writes /driveline/reference (a relative name is taken in the controller's "
+                                      "namespace); another writer is followed only while no node of this name writes "
+                                      "the topic; empty: the first writer; ignored by headless runs", read_only=True)
     pwlq_gains_file: str = spec("", "PWLQ gains file from 'clutch_ros synthesize-pwlq'; empty for the packaged one")
     empc_file: str = spec("", "explicit MPC partition from 'clutch_ros build-empc'; empty for the packaged one")
     mpc_horizon: int = spec(EmpcConfig().horizon, "prediction horizon N of the online MPC (strategy mpc); the "

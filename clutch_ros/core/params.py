@@ -337,6 +337,10 @@ class PlantNodeParams(ParamsBase):
                                             unit="Nm", lo=-500.0, hi=500.0)
     disturbance_clutch_torque: float = spec(0.0, "offset added to the clutch torque demand the plant applies "
                                             "(the result stays >= 0)", unit="Nm", lo=-500.0, hi=500.0)
+    command_writer_node: str = spec("controller", "node whose commands the plant obeys whenever it writes "
+                                    "/clutch/command (a relative name is taken in the plant's namespace); another "
+                                    "writer is obeyed only while no node of this name writes the topic; empty: the "
+                                    "first writer of a launch", read_only=True)
     thread_priority: int = spec(50, "SCHED_FIFO priority of every thread of the plant process, the middleware's "
                                 "included; 0 keeps the normal scheduler. Needs CAP_SYS_NICE (or root); without it "
                                 "the node warns and runs normally", lo=0, hi=99)

@@ -85,8 +85,9 @@ class ControllerNode(Node):
         self.create_subscription(JointState, "/driveline/joint_states", self._on_state, messages.DATA_QOS)
         self.create_subscription(JointState, "/driveline/reference", self._on_reference, messages.DATA_QOS)
         self.writer = messages.writer_id(self)
-        # The controller follows one reference: the writer of the first valid reference.
-        self.reference_writer = BoundWriter(self, "/driveline/reference")
+        # The controller follows one reference: the writer of the first valid reference, the
+        # launch's own reference node whenever that node writes the topic.
+        self.reference_writer = BoundWriter(self, "/driveline/reference", self.settings.values.reference_writer_node)
         self.create_subscription(messages.DiagnosticArray, "/driveline/launch", self._on_launch, messages.LATCHED_QOS)
         self.create_timer(0.1, self._take_switch)
         self.get_logger().info(f"strategy {self.strategy!r} (strategy modules imported in {preload_s:.1f} s)")
@@ -194,14 +195,15 @@ class ControllerNode(Node):
 
     def _on_reference(self, msg: JointState) -> None:
         now, writer, bound = time.monotonic_ns(), msg.header.frame_id, self.reference_writer
-        if bound.binding.is_foreign(writer):
-            if now - self.reference_stamps.accepted_at_ns > REFERENCE_SILENCE_NS or bound.left():
-                self.get_logger().warning(f"reference writer {bound.describe(bound.writer)} no longer bound")
-                bound.release()
-            else:
-                bound.binding.refuse(writer)
-                self._reject(f"reference from {bound.describe(writer)}, following {bound.describe(bound.writer)}")
-                return
+        if bound.binding.is_foreign(writer) and (
+                now - self.reference_stamps.accepted_at_ns > REFERENCE_SILENCE_NS or bound.left()):
+            self.get_logger().warning(f"reference writer {bound.describe(bound.writer)} no longer bound")
+            bound.release()
+        if bound.binding.is_foreign(writer) or (bound.writer is None and not bound.may_bind(writer)):
+            bound.binding.refuse(writer)
+            followed = bound.describe(bound.writer) if bound.writer is not None else bound.expected
+            self._reject(f"reference from {bound.describe(writer)}, following {followed}")
+            return
         ref, reason = messages.reference(msg)
         if ref is not None:
             reason = self.reference_stamps.check(ref.stamp_ns, now, allow_equal=True)

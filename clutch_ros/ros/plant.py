@@ -74,7 +74,7 @@ class PlantNode(Node):
         self.pub_launch = self.create_publisher(messages.DiagnosticArray, "/driveline/launch", messages.LATCHED_QOS)
         self.create_subscription(JointState, "/clutch/command", self._on_command, messages.DATA_QOS)
         # The plant obeys one controller: the writer of the first valid command of a launch.
-        self.command_writer = BoundWriter(self, "/clutch/command")
+        self.command_writer = BoundWriter(self, "/clutch/command", self.settings.values.command_writer_node)
         self.create_service(Trigger, "~/reset", self._on_reset)
         self.launch = 0
         self.controlled = False
@@ -125,19 +125,20 @@ class PlantNode(Node):
         trips the fail-safe does not hand the plant to whoever answers next).
         """
         bound = self.command_writer
-        if not bound.binding.is_foreign(writer):
-            return True
-        silent_ns = now - self.guard.received_at_ns if self.guard.received_at_ns is not None else REBIND_SILENCE_NS
-        stopped = self.guard.failsafe and self.guard.stale(now) and silent_ns >= REBIND_SILENCE_NS
-        if stopped or bound.left():
-            why = "the fail-safe has tripped" if stopped else "it has left the graph"
-            self.get_logger().warning(f"writer {bound.describe(bound.writer)} no longer bound: {why}")
-            bound.release()
+        if bound.binding.is_foreign(writer):
+            silent_ns = now - self.guard.received_at_ns if self.guard.received_at_ns is not None else REBIND_SILENCE_NS
+            stopped = self.guard.failsafe and self.guard.stale(now) and silent_ns >= REBIND_SILENCE_NS
+            if stopped or bound.left():
+                why = "the fail-safe has tripped" if stopped else "it has left the graph"
+                self.get_logger().warning(f"writer {bound.describe(bound.writer)} no longer bound: {why}")
+                bound.release()
+        if not bound.binding.is_foreign(writer) and (bound.writer is not None or bound.may_bind(writer)):
             return True
         bound.binding.refuse(writer)
         self.guard.rejected[FOREIGN_WRITER] += 1
+        obeyed = bound.describe(bound.writer) if bound.writer is not None else bound.expected
         self.get_logger().warning(f"rejected command from {bound.describe(writer)}: the plant obeys "
-                                  f"{bound.describe(bound.writer)} ({bound.binding.foreign_total} foreign so far)",
+                                  f"{obeyed} ({bound.binding.foreign_total} foreign so far)",
                                   throttle_duration_sec=1.0)
         return False
 
