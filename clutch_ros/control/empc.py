@@ -76,12 +76,25 @@ from clutch_ros.mpc.partition import SOLVER_VERSION, Partition, load_partition
 from clutch_ros.mpc.problem import EmpcConfig, MpcProblem
 
 __all__ = ["ExplicitMpcController", "OnlineMpcController", "fallback_move", "packaged_partition_path",
-           "design_config", "LONG_HORIZON", "SLACK_TOLERANCE"]
+           "design_config", "default_blocks", "LONG_HORIZON", "SLACK_TOLERANCE"]
 
 PACKAGED_PARTITION = "empc_n2.npz"
 
 LONG_HORIZON = 8
 """Horizon (samples) above which the online controller's ``auto`` choices switch to HiGHS and the local search."""
+
+def default_blocks(horizon: int) -> tuple[int, ...]:
+    """Input blocks of the online MPC's ``auto`` choice above :data:`LONG_HORIZON`: lengths 1, 1, 2, 2, then
+    doubling (4, 8, 16, ...), the last one cut to end at ``horizon`` (N = 20: 1, 1, 2, 2, 4, 8, 2; N = 50:
+    1, 1, 2, 2, 4, 8, 16, 16). Each block's input is held; cost and constraints stay at every predicted step."""
+    blocks: list[int] = []
+    length = 1
+    while sum(blocks) < horizon:
+        blocks.append(min(length, horizon - sum(blocks)))
+        if len(blocks) >= 2 and len(blocks) != 3:
+            length *= 2
+    return tuple(blocks)
+
 
 SLACK_TOLERANCE = 1e-3
 """Violation (rad/s) of a hard state bound by the first predicted state above which a step counts as using the slack."""
@@ -341,12 +354,16 @@ class OnlineMpcController(_LaunchMpc):
         solve grows past the sample time there, and HiGHS restarts from its basis).
     search : str
         Mode-sequence search of :class:`~clutch_ros.mpc.online.OnlineSolver`:
-        ``"all"``, ``"local"``, or ``"auto"`` (default): all up to
-        :data:`LONG_HORIZON`, local beyond.
+        ``"all"``, ``"bound"``, ``"local"``, or ``"auto"`` (default): all up to
+        :data:`LONG_HORIZON`, beyond it bound (exact) with HiGHS, local with DAQP.
     config_file : str
         MPC design file; empty for the defaults.
     engine_lag_compensation : bool
         Request the engine torque through the inverse of the engine lag (module docstring).
+    input_blocks : tuple of int, "auto" or None
+        Input blocks of the online program (HiGHS only): ``"auto"`` (default) is
+        :func:`default_blocks` above :data:`LONG_HORIZON` with HiGHS and none otherwise;
+        ``None`` is one input per step.
     **overrides
         Fields of :class:`~clutch_ros.mpc.problem.EmpcConfig`.
     """
@@ -355,7 +372,7 @@ class OnlineMpcController(_LaunchMpc):
 
     def __init__(self, plant: DrivelineParams, *, solver: str = "auto", search: str = "auto", config_file: str = "",
                  engine_lag_compensation: bool = True, clutch_gain_adaptation: bool = True,
-                 **overrides: Any) -> None:
+                 input_blocks: tuple[int, ...] | str | None = "auto", **overrides: Any) -> None:
         if solver not in ("auto", "daqp", "highs"):
             raise ParameterError("solver", f"{solver!r} is not one of auto, daqp, highs")
         if search not in ("auto", *SEARCHES):
@@ -366,8 +383,13 @@ class OnlineMpcController(_LaunchMpc):
         if solver == "auto":
             solver = "highs" if long and config.cost != "quadratic" else "daqp"
         if search == "auto":
-            search = "local" if long else "all"
-        self.solver = OnlineSolver(self.problem, backend=solver, search=search)
+            search = ("bound" if solver == "highs" else "local") if long else "all"
+        if isinstance(input_blocks, str):
+            if input_blocks != "auto":
+                raise ParameterError("input_blocks", f"{input_blocks!r} is neither 'auto' nor a tuple of block lengths")
+            input_blocks = default_blocks(config.horizon) if long and solver == "highs" else None
+        self.input_blocks = None if input_blocks is None else tuple(int(b) for b in input_blocks)
+        self.solver = OnlineSolver(self.problem, backend=solver, search=search, blocks=self.input_blocks)
 
     def reset(self) -> None:
         super().reset()
