@@ -90,8 +90,8 @@ def test_sim_json_at_the_paper_horizon_of_50_locks_and_reports_the_constraint_ke
     assert horizon_50["compute_time_p99_us"] is not None
 
 
-@pytest.mark.xfail(strict=True, reason="the N = 50 step takes 20-60 ms around lock-up on this machine "
-                   "(docs/mpc_design.md); the 5 ms target is not met yet")
+@pytest.mark.xfail(strict=True, reason="the exact N = 50 step (blocked inputs, bound search) solves 12-28 LPs "
+                   "around lock-up, CPU p99 56 ms at load 10 (docs/mpc_design.md); the 5 ms target is not met")
 def test_sim_json_at_the_paper_horizon_of_50_fits_the_100_hz_loop(horizon_50) -> None:
     assert horizon_50["compute_time_p99_us"] <= 5000.0, horizon_50
 
