@@ -41,6 +41,9 @@ setup(
         "highspy>=1.7",
         "daqp>=0.5",
         "numba>=0.60",
+        # clutch_ros tune: TPE and CMA-ES samplers (CMA-ES through cmaes), sqlite storage
+        "optuna>=5.0",
+        "cmaes>=0.13",
     ],
     extras_require={
         "ros": ["ros-jazzy-rclpy", "ros-jazzy-common-interfaces", "ros-jazzy-rmw-fastrtps-cpp"],

@@ -21,6 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "launch": ("clutch_ros.ros.launcher:main", "start plant, reference, controller and recorder; report the launch"),
     "sim": ("clutch_ros.analysis.sim:main", "one headless launch on the core, no ROS"),
     "sweep": ("clutch_ros.analysis.sweep:main", "a headless parameter study"),
+    "tune": ("clutch_ros.analysis.tune:main", "tune a strategy's parameters against the common launch objective"),
     "analyze": ("clutch_ros.analysis.analyze:main", "launch metrics and figures from MCAP bags"),
     "replay": ("clutch_ros.ros.replay:main", "republish a bag, or replay it against a controller"),
     "synthesize-pwlq": ("clutch_ros.control.pwlq_synthesis:main", "PWLQ gains by piecewise quadratic LMI synthesis"),
