@@ -37,6 +37,10 @@ the plant model and the initial speeds (:func:`clutch_ros.analysis.sim.design_pa
 ``mu``, ``plant`` and ``engine_rpm`` change only the plant, while ``mass`` and
 ``grade`` change the car the controller knows. ``design.<field>`` sets what the
 controller sees, for studies of a controller designed for another car.
+``pi.<field>`` sets the PI tuning (:class:`~clutch_ros.control.pi.PiParams`)
+of the ``pi`` launches. ``--params-file`` starts every launch from a ROS
+parameter file (a tuned configuration of ``clutch_ros tune``); see
+:func:`params_file_fixed`.
 """
 
 from __future__ import annotations
@@ -61,12 +65,13 @@ import yaml
 from clutch_ros.analysis.configuration import DESIGN_MODEL_FIELDS, check_duration, nearest_name
 from clutch_ros.analysis.metrics import METRIC_KEYS, launch_metrics
 from clutch_ros.control.base import strategy_names
+from clutch_ros.control.pi import PiParams
 from clutch_ros.control.reference import ReferenceParams
 from clutch_ros.control.supervisor import ControllerParams
 from clutch_ros.core.params import RPM, DrivelineParams, ParameterError
 
 __all__ = ["SweepError", "Study", "parse_values", "load_study", "unread_axes", "launch_points", "run_launch",
-           "run_study", "write_table", "summary_plots", "main"]
+           "run_study", "params_file_fixed", "write_table", "summary_plots", "main"]
 
 SHORT_AXES = {
     "mu": ("plant", "clutch_mu"),
@@ -80,7 +85,7 @@ SHORT_AXES = {
 """Short axis name -> (target, field)."""
 
 _TARGETS = {"plant": DrivelineParams, "design": DrivelineParams, "reference": ReferenceParams,
-            "controller": ControllerParams}
+            "controller": ControllerParams, "pi": PiParams}
 
 DEFAULT_PLOT_METRICS = ("lockup_time_s", "dissipated_energy_kJ", "min_engine_rpm", "max_abs_jerk_mps3",
                         "final_slip_rpm", "ts_tracking_rms_Nm")
@@ -120,7 +125,7 @@ def _check_axis(name: str) -> None:
     target, _, field = name.partition(".")
     if target not in _TARGETS or not field:
         raise SweepError(f"unknown parameter {name!r}; use one of {', '.join(SHORT_AXES)} or "
-                         f"plant.<field>, design.<field>, reference.<field>, controller.<field>")
+                         f"plant.<field>, design.<field>, reference.<field>, controller.<field>, pi.<field>")
     names = {f.name for f in dataclasses.fields(_TARGETS[target])}
     if field not in names:
         nearest = nearest_name(field, names)
@@ -249,6 +254,32 @@ def load_study(path: Path | None = None, *, overrides: Sequence[str] = (), rando
                  seed=seed, fixed=fixed, metrics=metrics)
 
 
+def params_file_fixed(files: Sequence[Path]) -> dict[str, Any]:
+    """The values of ROS parameter ``files`` (later files win) as fixed study entries.
+
+    The controller section's supervisor fields become ``controller.<field>``, its
+    ``pi_*`` tuning ``pi.<field>`` (given to the ``pi`` launches only) and its
+    nominal vehicle fields ``design.<field>``; the reference section's fields
+    ``reference.<field>``, the plant section's ``plant.<field>``. The strategy
+    stays the study's. Keys no node reads are left out, as the nodes ignore them.
+    """
+    from clutch_ros.analysis.sim import load_configuration
+
+    fixed: dict[str, Any] = {}
+    names = {target: {f.name for f in dataclasses.fields(cls)} for target, cls in _TARGETS.items()}
+    for name, value in load_configuration(files, "controller").items():
+        for target in ("controller", "pi"):
+            if name in names[target] and name != "strategy":
+                fixed[f"{target}.{name}"] = value
+        if name in DESIGN_MODEL_FIELDS:
+            fixed[f"design.{name}"] = value
+    for node, target in (("reference", "reference"), ("plant", "plant")):
+        for name, value in load_configuration(files, node).items():
+            if name in names[target]:
+                fixed[f"{target}.{name}"] = value
+    return fixed
+
+
 def launch_points(study: Study) -> Iterator[dict[str, Any]]:
     """Every launch of the study as ``{axis: value}``, controller varying fastest."""
     if study.random:
@@ -267,7 +298,7 @@ def launch_points(study: Study) -> Iterator[dict[str, Any]]:
 
 
 def _split(point: Mapping[str, Any]) -> tuple[dict[str, dict[str, Any]], float | None]:
-    groups: dict[str, dict[str, Any]] = {"plant": {}, "design": {}, "reference": {}, "controller": {}}
+    groups: dict[str, dict[str, Any]] = {"plant": {}, "design": {}, "reference": {}, "controller": {}, "pi": {}}
     pedal = None
     for name, value in point.items():
         if name in SHORT_AXES:
@@ -312,8 +343,10 @@ def run_launch(point: Mapping[str, Any], duration: float) -> dict[str, Any]:
         design = design_parameters(plant).replace(**groups["design"]) if groups["design"] else None
         settings = _params(ControllerParams, groups["controller"])
         reference = _params(ReferenceParams, groups["reference"])
+        options = groups["pi"] if settings.strategy == "pi" else None
         trace = simulate(controller=settings.strategy, plant=plant, reference=reference,
-                         controller_params=settings, duration=duration, design=design, pedal=pedal, reuse=True)
+                         controller_params=settings, duration=duration, design=design, pedal=pedal, reuse=True,
+                         options=options)
         row.update(launch_metrics(trace))
         row["error"] = ""
     except Exception as exc:  # one failed launch is a row of the study, not the end of it
@@ -468,6 +501,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, help="seed of the random draws")
     parser.add_argument("--controllers", help="comma-separated strategies, replacing the file's list")
     parser.add_argument("--duration", type=float, help="simulated time per launch in s")
+    parser.add_argument("--params-file", type=Path, action="append", default=[],
+                        help="ROS parameter file whose controller, reference and plant values every launch starts "
+                             "from (repeatable; the study's fixed values and axes win)")
     parser.add_argument("--strict", action="store_true",
                         help="refuse a design.<field> axis the controller does not read (default: warn)")
     parser.add_argument("--no-plots", action="store_true", help="skip the summary figures")
@@ -484,6 +520,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                            draws=args.draws, seed=args.seed, controllers=controllers)
         if args.duration is not None:
             study = dataclasses.replace(study, duration=_check_study_duration(args.duration))
+        if args.params_file:
+            study = dataclasses.replace(study, fixed={**params_file_fixed(args.params_file), **study.fixed})
         for problem in unread_axes(study):
             if args.strict:
                 raise SweepError(f"{problem} (--strict)")
@@ -492,7 +530,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise SweepError(f"--jobs must be positive, got {args.jobs}")
         if args.out.suffix not in (".csv", ".parquet"):
             raise SweepError(f"--out {str(args.out)!r}: use a .csv or .parquet file name")
-    except SweepError as exc:
+    except (SweepError, ParameterError) as exc:
         print(f"clutch_ros sweep: {exc}", file=sys.stderr)
         return 2
     started = time.perf_counter()
