@@ -198,3 +198,24 @@ def test_held_out_scenarios_are_not_tuning_scenarios() -> None:
     assert min(mus) == 0.15 and max(mus) == 0.4
     assert max(s.mass or 0.0 for s in held_out.scenarios) == pytest.approx(1.2 * DrivelineParams().vehicle_mass)
     assert max(s.grade or 0.0 for s in held_out.scenarios) == pytest.approx(0.0798299857)
+
+
+def test_sweep_and_sim_run_a_tuned_file_alike(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import csv
+
+    from clutch_ros.analysis.sim import main as sim_main
+    from clutch_ros.analysis.sweep import main as sweep_main
+
+    path = Path(__file__).resolve().parents[1] / "config" / "tuned" / "pi.yaml"
+    table = tmp_path / "sweep.csv"
+    assert sweep_main(["--set", "mu=0.3", "--controllers", "pi", "--params-file", str(path), "--out", str(table),
+                       "--no-plots", "--quiet", "--jobs", "1", "--duration", "2.5"]) == 0
+    row = next(csv.DictReader(table.open()))
+    capsys.readouterr()
+    assert sim_main(["--controller", "pi", "--mu", "0.3", "--duration", "2.5", "--params-file", str(path),
+                     "--json"]) == 0
+    tuned = json.loads(capsys.readouterr().out)
+    assert float(row["dissipated_energy_kJ"]) == pytest.approx(tuned["dissipated_energy_kJ"], rel=1e-9)
+    assert sim_main(["--controller", "pi", "--mu", "0.3", "--duration", "2.5", "--json"]) == 0
+    default = json.loads(capsys.readouterr().out)
+    assert abs(default["dissipated_energy_kJ"] - tuned["dissipated_energy_kJ"]) > 0.1  # the file changed the launch
