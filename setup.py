@@ -45,6 +45,8 @@ setup(
     extras_require={
         "ros": ["ros-jazzy-rclpy", "ros-jazzy-common-interfaces", "ros-jazzy-rmw-fastrtps-cpp"],
         "synthesis": ["cvxpy>=1.4", "clarabel>=0.7"],
+        # sweep and build-empc --scheduler: a Dask distributed cluster
+        "cluster": ["dask[distributed]>=2026.8"],
         # the tests compare type hashes with rosbags' Jazzy type store (since 0.10.4)
         "test": ["pytest>=7", "rosbags>=0.10.4"],
     },
