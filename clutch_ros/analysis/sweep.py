@@ -42,12 +42,10 @@ controller sees, for studies of a controller designed for another car.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
 import functools
 import itertools
 import math
-import multiprocessing
 import os
 import sys
 import time
@@ -63,6 +61,7 @@ from clutch_ros.analysis.metrics import METRIC_KEYS, launch_metrics
 from clutch_ros.control.base import strategy_names
 from clutch_ros.control.reference import ReferenceParams
 from clutch_ros.control.supervisor import ControllerParams
+from clutch_ros.core.distributed import DistributedError, run_map
 from clutch_ros.core.params import RPM, DrivelineParams, ParameterError
 
 __all__ = ["SweepError", "Study", "parse_values", "load_study", "unread_axes", "launch_points", "run_launch",
@@ -330,13 +329,17 @@ def _run_chunk(args: tuple[list[dict[str, Any]], float]) -> list[dict[str, Any]]
 
 
 def run_study(study: Study, *, jobs: int | None = None, chunk_size: int | None = None,
-              progress: bool = True) -> list[dict[str, Any]]:
+              progress: bool = True, scheduler: str | None = None) -> list[dict[str, Any]]:
     """Run every launch of ``study`` on ``jobs`` processes (all cores by default), in chunks.
 
     Rows come back in the order of :func:`launch_points`. The worker processes
     are fresh interpreters (``spawn``) with one BLAS thread each, so a script
     that calls this with ``jobs > 1`` must guard its top level with
-    ``if __name__ == "__main__":``.
+    ``if __name__ == "__main__":``. With ``scheduler`` (a Dask scheduler
+    address) the chunks run on that cluster's workers instead
+    (:func:`clutch_ros.core.distributed.run_map`); every launch is simulated
+    on its own, so the rows are the same wherever and in whatever chunks
+    they ran, but for their ``wall_time_s`` and ``cpu_time_s``.
     """
     points = list(launch_points(study))
     jobs = jobs or os.cpu_count() or 1
@@ -347,49 +350,24 @@ def run_study(study: Study, *, jobs: int | None = None, chunk_size: int | None =
         from tqdm import tqdm
 
         bar = tqdm(total=len(points), unit="launch", desc=study.name, file=sys.stderr)
-    rows: list[list[dict[str, Any]]] = [[] for _ in chunks]
+
+    def done(_: int, rows: list[dict[str, Any]]) -> None:
+        if bar is not None:
+            bar.update(len(rows))
+
     try:
-        if jobs == 1 or len(chunks) == 1:
-            for k, item in enumerate(chunks):
-                rows[k] = _run_chunk(item)
-                if bar is not None:
-                    bar.update(len(item[0]))
-        else:
-            # Fresh interpreters that inherit a one-thread BLAS setting: the plant's small matrix
-            # exponentials slow down many times over when every worker also spawns BLAS threads.
-            context = multiprocessing.get_context("spawn")
-            with _environment(SINGLE_THREAD_ENV), context.Pool(processes=min(jobs, len(chunks))) as pool:
-                for k, result in pool.imap_unordered(_indexed_chunk, list(enumerate(chunks))):
-                    rows[k] = result
-                    if bar is not None:
-                        bar.update(len(result))
+        # Fresh interpreters that inherit a one-thread BLAS setting: the plant's small matrix
+        # exponentials slow down many times over when every worker also spawns BLAS threads.
+        blocks = run_map(_run_chunk, chunks, scheduler=scheduler, jobs=min(jobs, max(1, len(chunks))),
+                         environment=SINGLE_THREAD_ENV, on_result=done, name=f"sweep-{study.name}")
     finally:
         if bar is not None:
             bar.close()
-    return [row for block in rows for row in block]
+    return [row for block in blocks for row in block]
 
 
 SINGLE_THREAD_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 """Environment of the worker processes: one BLAS thread each, the processes give the parallelism."""
-
-
-@contextlib.contextmanager
-def _environment(values: Mapping[str, str]) -> Iterator[None]:
-    saved = {k: os.environ.get(k) for k in values}
-    os.environ.update(values)
-    try:
-        yield
-    finally:
-        for key, value in saved.items():
-            if value is None:
-                os.environ.pop(key, None)
-            else:
-                os.environ[key] = value
-
-
-def _indexed_chunk(item: tuple[int, tuple[list[dict[str, Any]], float]]) -> tuple[int, list[dict[str, Any]]]:
-    index, payload = item
-    return index, _run_chunk(payload)
 
 
 def write_table(rows: Sequence[Mapping[str, Any]], path: Path) -> None:
@@ -460,6 +438,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("spec", nargs="?", type=Path, help="study YAML file")
     parser.add_argument("--out", type=Path, required=True, help="results table, .csv or .parquet")
     parser.add_argument("--jobs", type=int, default=0, help="worker processes (default: all cores)")
+    parser.add_argument("--scheduler", metavar="ADDRESS",
+                        help="run on the Dask cluster of this scheduler, e.g. tcp://127.0.0.1:8786 "
+                             "(extra 'cluster'); --jobs then only sets the chunk size")
     parser.add_argument("--set", dest="overrides", action="append", default=[],
                         help="grid axis, e.g. mu=0.1:0.5:9 or plant=reduced,extended (repeatable)")
     parser.add_argument("--random", dest="random_overrides", action="append", default=[],
@@ -496,7 +477,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"clutch_ros sweep: {exc}", file=sys.stderr)
         return 2
     started = time.perf_counter()
-    rows = run_study(study, jobs=args.jobs or None, progress=not args.quiet)
+    try:
+        rows = run_study(study, jobs=args.jobs or None, progress=not args.quiet, scheduler=args.scheduler)
+    except DistributedError as exc:
+        print(f"clutch_ros sweep: {exc}", file=sys.stderr)
+        return 2
     wall = time.perf_counter() - started
     write_table(rows, args.out)
     failed = sum(1 for row in rows if row.get("error"))

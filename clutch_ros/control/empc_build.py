@@ -15,6 +15,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from clutch_ros.control.empc import design_config
+from clutch_ros.core.distributed import DistributedError
 from clutch_ros.core.params import DrivelineParams, ParameterError
 from clutch_ros.mpc import region_tree
 from clutch_ros.mpc.build import build_partition
@@ -39,6 +40,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, default=0, help="seed of the completion sampling")
     parser.add_argument("--jobs", type=int, default=0,
                         help="worker processes exploring mode sequences side by side (0: one per CPU)")
+    parser.add_argument("--scheduler", metavar="ADDRESS",
+                        help="explore the sequences on the Dask cluster of this scheduler, e.g. tcp://127.0.0.1:8786 "
+                             "(extra 'cluster'; --jobs is then ignored)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.add_argument("--json", action="store_true", help="print the build summary as JSON")
     return parser
@@ -55,8 +59,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         partition = build_partition(plant, config, progress=not args.quiet, samples=args.samples, rounds=args.rounds,
-                                    seed=args.seed, jobs=args.jobs,
+                                    seed=args.seed, jobs=args.jobs, scheduler=args.scheduler,
                                     log=None if args.quiet else (lambda text: print(text, file=sys.stderr)))
+    except DistributedError as exc:
+        print(f"clutch_ros build-empc: {exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("clutch_ros build-empc: interrupted; no partition written", file=sys.stderr)
         return 130

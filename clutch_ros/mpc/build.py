@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from clutch_ros.core.distributed import run_map
 from clutch_ros.core.params import DrivelineParams
 from clutch_ros.mpc.locate import build_search_tree
 from clutch_ros.mpc.mpqp import CriticalRegion, explore_sequence
@@ -24,7 +25,7 @@ __all__ = ["build_partition", "assemble_partition"]
 
 def build_partition(plant: DrivelineParams, config: EmpcConfig, *, progress: bool = True,
                     samples: int = 20000, rounds: int = 40, seed: int = 0, jobs: int = 0,
-                    log: Callable[[str], None] | None = None) -> Partition:
+                    log: Callable[[str], None] | None = None, scheduler: str | None = None) -> Partition:
     """Solve the launch MPC of ``config`` for ``plant`` explicitly.
 
     One mpQP per realisable mode sequence (:func:`~clutch_ros.mpc.mpqp.explore_sequence`);
@@ -32,7 +33,10 @@ def build_partition(plant: DrivelineParams, config: EmpcConfig, *, progress: boo
     by the smallest region cost. ``progress`` shows tqdm bars over sequences
     and regions. The sequences are independent and seeded apart, so ``jobs``
     worker processes (0: one per CPU, 1: none) explore them side by side, the
-    largest first, and the partition is the same for any ``jobs``.
+    largest first, and the partition is the same for any ``jobs``. With
+    ``scheduler`` (a Dask scheduler address) the sequences are explored on that
+    cluster's workers instead (:func:`clutch_ros.core.distributed.run_map`),
+    the same partition again; ``jobs`` is then ignored.
     """
     from tqdm import tqdm
 
@@ -40,7 +44,7 @@ def build_partition(plant: DrivelineParams, config: EmpcConfig, *, progress: boo
     start = time.perf_counter()
     load_before = os.getloadavg()
     count = len(problem.sequences)
-    jobs = min(jobs if jobs > 0 else (os.cpu_count() or 1), count)
+    jobs = 0 if scheduler is not None else min(jobs if jobs > 0 else (os.cpu_count() or 1), count)
     found: list[_Pieces | None] = [None] * count
     per_sequence: list[dict[str, object]] = [{} for _ in range(count)]
     with tqdm(total=count, desc=f"N={config.horizon} mode sequences", unit="seq",
@@ -55,7 +59,9 @@ def build_partition(plant: DrivelineParams, config: EmpcConfig, *, progress: boo
             if log is not None:
                 log(f"sequence {index} {per_sequence[index]['modes']}: {pieces.count} regions in {seconds:.1f} s")
 
-        if jobs <= 1:
+        if scheduler is not None:
+            _explore_on_cluster(problem, scheduler, samples, rounds, seed, bar_reg, finished)
+        elif jobs <= 1:
             for index, prog in enumerate(problem.sequences):
                 finished(index, *_explore(prog, index, samples, rounds, seed, problem.quadratic, bar_reg.update))
         else:
@@ -82,6 +88,7 @@ def build_partition(plant: DrivelineParams, config: EmpcConfig, *, progress: boo
         "build_load_average": [round(x, 2) for x in load_before],
         "build_host_cpus": os.cpu_count(),
         "build_jobs": jobs,
+        **({"build_scheduler": scheduler} if scheduler is not None else {}),
         "python": platform.python_version(),
         "built_at_unix": int(time.time()),
     }
@@ -199,8 +206,7 @@ def _explore_in_parallel(problem: MpcProblem, jobs: int, samples: int, rounds: i
     """
     context = multiprocessing.get_context("spawn")
     counter = context.Value("q", 0)
-    # The longest first: more steps in slip keep more constraints apart, and more regions.
-    order = sorted(range(len(problem.sequences)), key=lambda k: -sum(m == 0 for m in problem.sequences[k].modes))
+    order = _largest_first(problem)
     with context.Pool(jobs, initializer=_worker, initargs=(counter,)) as pool:
         pending = {k: pool.apply_async(_explore_counted, (problem.sequences[k], k, samples, rounds, seed,
                                                             problem.quadratic)) for k in order}
@@ -211,6 +217,30 @@ def _explore_in_parallel(problem: MpcProblem, jobs: int, samples: int, rounds: i
             shown = counter.value
             for k in [k for k, result in pending.items() if result.ready()]:
                 finished(k, *pending.pop(k).get())
+
+
+def _largest_first(problem: MpcProblem) -> list[int]:
+    """Sequence indices, the longest to explore first: more steps in slip keep more constraints apart."""
+    return sorted(range(len(problem.sequences)), key=lambda k: -sum(m == 0 for m in problem.sequences[k].modes))
+
+
+def _explore_task(task: tuple[SequenceProgram, int, int, int, int, bool]) -> tuple[_Pieces, dict[str, float], float]:
+    prog, index, samples, rounds, seed, quadratic = task
+    return _explore(prog, index, samples, rounds, seed, quadratic, None)
+
+
+def _explore_on_cluster(problem: MpcProblem, scheduler: str, samples: int, rounds: int, seed: int, bar: Any,
+                        finished: Callable[[int, _Pieces, dict[str, float], float], None]) -> None:
+    """Explore the sequences on the Dask cluster of ``scheduler``, the largest first; the region bar moves
+    as each sequence comes back."""
+    order = _largest_first(problem)
+    tasks = [(problem.sequences[k], k, samples, rounds, seed, problem.quadratic) for k in order]
+
+    def done(position: int, result: tuple[_Pieces, dict[str, float], float]) -> None:
+        bar.update(result[0].count)
+        finished(order[position], *result)
+
+    run_map(_explore_task, tasks, scheduler=scheduler, on_result=done, name="build-empc")
 
 
 def assemble_partition(problem: MpcProblem, pieces: _Pieces, tree: SearchTree | None,
