@@ -332,18 +332,19 @@ class LocalProcessCluster:
         worker.wait(10)
 
     def close(self) -> None:
-        """End every worker, then the scheduler, each by its pid (SIGTERM, SIGKILL after 10 s)."""
+        """End the workers, then the scheduler, each by its pid (SIGTERM, SIGKILL after 10 s)."""
         import signal
 
-        for process in [*self.workers, self.scheduler]:
-            if process is None or process.poll() is not None:
-                continue
-            os.kill(process.pid, signal.SIGTERM)
-            try:
-                process.wait(10)
-            except self._subprocess.TimeoutExpired:
-                os.kill(process.pid, signal.SIGKILL)
-                process.wait(10)
+        for group in (self.workers, [self.scheduler]):
+            running = [p for p in group if p is not None and p.poll() is None]
+            for process in running:
+                os.kill(process.pid, signal.SIGTERM)
+            for process in running:
+                try:
+                    process.wait(10)
+                except self._subprocess.TimeoutExpired:
+                    os.kill(process.pid, signal.SIGKILL)
+                    process.wait(10)
         for log in self._logs:
             log.close()
         self._logs = []
