@@ -85,6 +85,8 @@ def test_an_unreachable_scheduler_is_named() -> None:
     address = f"tcp://127.0.0.1:{distributed._free_port()}"
     with pytest.raises(SchedulerUnreachable, match=address.replace(".", r"\.")):
         run_map(abs, [1, -2], scheduler=address, timeout=1.0)
+    with pytest.raises(SchedulerUnreachable, match="'nonsense://x': not an address"):
+        run_map(abs, [1], scheduler="nonsense://x")
 
 
 def test_without_dask_the_error_names_the_extra(monkeypatch: pytest.MonkeyPatch, tmp_path: Path,

@@ -187,6 +187,13 @@ def _import_distributed() -> Any:
 def connect(scheduler: str, *, timeout: float = 10.0) -> Any:
     """A ``distributed.Client`` of the scheduler at ``scheduler`` with at least one checked worker."""
     distributed = _import_distributed()
+    from distributed.comm import parse_address
+    from distributed.comm.registry import backends
+
+    scheme, location = parse_address(scheduler)
+    if scheme not in backends or not location:
+        raise SchedulerUnreachable(scheduler, f"not an address (scheme {scheme!r}, known: {', '.join(backends)}; "
+                                              f"e.g. tcp://127.0.0.1:8786)")
     try:
         client = distributed.Client(scheduler, timeout=timeout, set_as_default=False)
     except (OSError, TimeoutError, ValueError, TypeError) as exc:
