@@ -61,7 +61,7 @@ from clutch_ros.analysis.metrics import METRIC_KEYS, launch_metrics
 from clutch_ros.control.base import strategy_names
 from clutch_ros.control.reference import ReferenceParams
 from clutch_ros.control.supervisor import ControllerParams
-from clutch_ros.core.distributed import DistributedError, run_map
+from clutch_ros.core.distributed import DistributedError, cluster_threads, run_map
 from clutch_ros.core.params import RPM, DrivelineParams, ParameterError
 
 __all__ = ["SweepError", "Study", "parse_values", "load_study", "unread_axes", "launch_points", "run_launch",
@@ -339,9 +339,12 @@ def run_study(study: Study, *, jobs: int | None = None, chunk_size: int | None =
     address) the chunks run on that cluster's workers instead
     (:func:`clutch_ros.core.distributed.run_map`); every launch is simulated
     on its own, so the rows are the same wherever and in whatever chunks
-    they ran, but for their ``wall_time_s`` and ``cpu_time_s``.
+    they ran, but for their timing columns. There ``jobs`` sets only the
+    chunk size, by default from the cluster's number of worker threads.
     """
     points = list(launch_points(study))
+    if scheduler is not None and not jobs:
+        jobs = cluster_threads(scheduler)  # chunks for every worker thread of the cluster
     jobs = jobs or os.cpu_count() or 1
     chunk = chunk_size or max(1, min(64, math.ceil(len(points) / (jobs * 8))))
     chunks = [(points[k:k + chunk], study.duration) for k in range(0, len(points), chunk)]
@@ -440,7 +443,8 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--jobs", type=int, default=0, help="worker processes (default: all cores)")
     parser.add_argument("--scheduler", metavar="ADDRESS",
                         help="run on the Dask cluster of this scheduler, e.g. tcp://127.0.0.1:8786 "
-                             "(extra 'cluster'); --jobs then only sets the chunk size")
+                             "(extra 'cluster'); --jobs then only sets the chunk size "
+                             "(default: from the cluster's threads)")
     parser.add_argument("--set", dest="overrides", action="append", default=[],
                         help="grid axis, e.g. mu=0.1:0.5:9 or plant=reduced,extended (repeatable)")
     parser.add_argument("--random", dest="random_overrides", action="append", default=[],

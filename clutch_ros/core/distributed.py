@@ -31,7 +31,7 @@ from typing import Any, TypeVar
 from clutch_ros import __version__
 
 __all__ = ["DistributedError", "SchedulerUnreachable", "VersionMismatch", "CLUSTER_EXTRA", "source_digest",
-           "worker_identity", "run_map", "connect", "check_workers", "LocalProcessCluster"]
+           "worker_identity", "run_map", "connect", "cluster_threads", "check_workers", "LocalProcessCluster"]
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -208,6 +208,15 @@ def connect(scheduler: str, *, timeout: float = 10.0) -> Any:
         client.close()
         raise
     return client
+
+
+def cluster_threads(scheduler: str, *, timeout: float = 10.0) -> int:
+    """The number of worker threads of the cluster at ``scheduler`` (after the checks of :func:`connect`)."""
+    client = connect(scheduler, timeout=timeout)
+    try:
+        return max(1, sum(client.nthreads().values()))
+    finally:
+        client.close()
 
 
 def check_workers(client: Any, scheduler: str) -> dict[str, dict[str, str]]:
