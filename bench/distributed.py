@@ -13,9 +13,10 @@ uniformly from 0.1..0.5 (as bench/sim.py), run by
 
 The cluster is started, and each worker has run one small study (imports,
 compiled kernels), before the clock starts. Every figure is the median of
-``--repeats`` runs, as launches per minute of wall time; the load average
-before and after is recorded, and whether every run's rows (but the timing
-columns) equal those of the local 1-process run.
+``--repeats`` runs, as launches per minute of wall time and the launches'
+own processor time (``cpu_time_s`` of the rows, wherever they ran); the load
+average before and after is recorded, and whether every run's rows (but the
+timing columns) equal those of the local 1-process run.
 """
 
 from __future__ import annotations
@@ -59,19 +60,22 @@ def _rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def measure(study: Study, repeats: int, reference: list[dict[str, Any]] | None, **options: Any) -> dict[str, Any]:
-    walls = []
+    walls, cpus = [], []
     identical = True
     load_before = load()
     for _ in range(repeats):
         start = time.perf_counter()
         rows = run_study(study, progress=False, **options)
         walls.append(time.perf_counter() - start)
+        cpus.append(sum(row["cpu_time_s"] for row in rows))
         if reference is not None:
             identical &= _rows(rows) == reference
     wall = statistics.median(walls)
     return {"wall_s": wall, "wall_s_all": [round(w, 3) for w in walls],
-            "launches_per_minute": study.size() / wall * 60.0, "rows_equal_local": identical,
-            "load_before": load_before, "load_after": load(), "rows": rows}
+            "launches_per_minute": study.size() / wall * 60.0,
+            # the launches' own processor time, in whichever process they ran: the other load does not count
+            "cpu_ms_per_launch": statistics.median(cpus) / study.size() * 1e3,
+            "rows_equal_local": identical, "load_before": load_before, "load_after": load(), "rows": rows}
 
 
 def main() -> int:
@@ -89,7 +93,8 @@ def main() -> int:
     def report(name: str, figures: dict[str, Any]) -> None:
         rows = figures.pop("rows")
         runs.append({"run": name, **figures})
-        print(f"{name:22s} {figures['wall_s']:7.2f} s median, {figures['launches_per_minute']:7.0f} launches/min; "
+        print(f"{name:22s} {figures['wall_s']:7.2f} s median, {figures['launches_per_minute']:7.0f} launches/min "
+              f"({figures['cpu_ms_per_launch']:.2f} ms processor time per launch); "
               f"rows equal to local: {figures['rows_equal_local']}; load {figures['load_before']} -> "
               f"{figures['load_after']}", flush=True)
         del rows

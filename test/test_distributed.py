@@ -51,9 +51,11 @@ def _table_without_timing(path: Path) -> str:
 
 def test_sweep_on_the_cluster_writes_the_local_table(cluster: LocalProcessCluster, tmp_path: Path) -> None:
     common = ["--set", "mu=0.15:0.35:3", "--set", "engine_rpm=1700,2100", "--controllers", "pi,pwlq",
-              "--duration", "0.6", "--jobs", "2", "--quiet", "--no-plots"]
-    assert sweep.main(["--out", str(tmp_path / "local.csv"), *common]) == 0
+              "--duration", "0.6", "--quiet", "--no-plots"]
+    assert sweep.main(["--out", str(tmp_path / "local.csv"), "--jobs", "2", *common]) == 0
+    # without --jobs: chunks sized by the cluster's two worker threads
     assert sweep.main(["--out", str(tmp_path / "cluster.csv"), "--scheduler", cluster.address, *common]) == 0
+    assert distributed.cluster_threads(cluster.address) == 2
     local, remote = _table_without_timing(tmp_path / "local.csv"), _table_without_timing(tmp_path / "cluster.csv")
     assert len(local.splitlines()) == 1 + 12
     assert remote == local

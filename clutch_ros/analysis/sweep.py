@@ -341,6 +341,14 @@ def run_study(study: Study, *, jobs: int | None = None, chunk_size: int | None =
     on its own, so the rows are the same wherever and in whatever chunks
     they ran, but for their timing columns. There ``jobs`` sets only the
     chunk size, by default from the cluster's number of worker threads.
+
+    Every launch runs on :func:`~clutch_ros.analysis.sim.simulate`, also for the
+    strategies :func:`~clutch_ros.analysis.batch.simulate_batch` covers: on 40
+    random 3 s launches (friction 0.1-0.5, mass 1000-1600 kg, 1500-2300 rpm,
+    pedal 0.3-1) the batch's metrics of one ``pwlq`` launch differed by
+    1.7e-9 relative, and those of ``pi`` agreed to 1.3e-13 but only 102 of
+    320 values to the bit; the batch records no compute time either. A table
+    on the batch would not be the one-by-one table.
     """
     points = list(launch_points(study))
     if scheduler is not None and not jobs:
