@@ -104,17 +104,26 @@ def test_without_dask_the_error_names_the_extra(monkeypatch: pytest.MonkeyPatch,
 
 
 class _Workers:
-    """A client whose workers answer :func:`worker_identity` with the given changes."""
+    """A client whose worker answers :func:`worker_identity` with the given changes; its scheduler as this process,
+    or with ``ModuleNotFoundError`` (``scheduler_imports=False``)."""
 
-    def __init__(self, **changes: str) -> None:
+    def __init__(self, *, scheduler_imports: bool = True, **changes: str) -> None:
         self.changes = changes
+        self.scheduler_imports = scheduler_imports
+
+    def run_on_scheduler(self, function: object) -> dict[str, str]:
+        if not self.scheduler_imports:
+            raise ModuleNotFoundError("No module named 'clutch_ros'")
+        return distributed.worker_identity()
 
     def run(self, function: object) -> dict[str, dict[str, str]]:
         return {"tcp://127.0.0.1:1": {**distributed.worker_identity(), **self.changes}}
 
 
-def test_a_worker_with_other_sources_is_refused() -> None:
-    assert list(distributed.check_workers(_Workers(), "tcp://s:1")) == ["tcp://127.0.0.1:1"]
+def test_a_scheduler_or_worker_with_other_sources_is_refused() -> None:
+    assert sorted(distributed.check_workers(_Workers(), "tcp://s:1")) == ["tcp://127.0.0.1:1", "the scheduler"]
+    with pytest.raises(VersionMismatch, match="the scheduler at 'tcp://s:1' cannot run clutch_ros"):
+        distributed.check_workers(_Workers(scheduler_imports=False), "tcp://s:1")
     with pytest.raises(VersionMismatch, match=r"worker tcp://127\.0\.0\.1:1 .* runs clutch_ros 0\.0\.9"):
         distributed.check_workers(_Workers(clutch_ros="0.0.9"), "tcp://s:1")
     with pytest.raises(VersionMismatch, match="sources 0123456789abcdef"):

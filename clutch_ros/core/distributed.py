@@ -220,25 +220,39 @@ def cluster_threads(scheduler: str, *, timeout: float = 10.0) -> int:
 
 
 def check_workers(client: Any, scheduler: str) -> dict[str, dict[str, str]]:
-    """Each worker's :func:`worker_identity`; a worker with another clutch_ros is a :class:`VersionMismatch`."""
+    """The :func:`worker_identity` of the scheduler (key ``'the scheduler'``) and of each worker (by address).
+
+    A scheduler or worker that cannot import clutch_ros, or runs another
+    version or other sources, is a :class:`VersionMismatch`.
+    """
     here = worker_identity()
+    try:  # the scheduler unpickles the tasks, so it needs clutch_ros too
+        identities: dict[str, dict[str, str]] = {"the scheduler": client.run_on_scheduler(worker_identity)}
+    except Exception as exc:
+        raise VersionMismatch(f"the scheduler at {scheduler!r} cannot run clutch_ros {here['clutch_ros']} "
+                              f"({type(exc).__name__}: {exc}); it unpickles the tasks: install this clutch_ros "
+                              f"where the scheduler runs too") from None
     try:
-        identities: dict[str, dict[str, str]] = client.run(worker_identity)
+        identities.update(client.run(worker_identity))
     except Exception as exc:
         raise VersionMismatch(f"the workers of {scheduler!r} cannot run clutch_ros {here['clutch_ros']} "
                               f"({type(exc).__name__}: {exc}); install this clutch_ros on every worker") from None
     for address, identity in sorted(identities.items()):
         if (identity["clutch_ros"], identity["source"]) != (here["clutch_ros"], here["source"]):
             raise VersionMismatch(
-                f"worker {address} of {scheduler!r} runs clutch_ros {identity['clutch_ros']} (sources "
+                f"{_who(address)} of {scheduler!r} runs clutch_ros {identity['clutch_ros']} (sources "
                 f"{identity['source']}), this process clutch_ros {here['clutch_ros']} (sources {here['source']}); "
-                f"the workers must run the same clutch_ros: install it on every worker and restart them")
+                f"the scheduler and the workers must run the same clutch_ros: install it on each and restart them")
         other = [f"{key} {identity.get(key)} (here {here[key]})" for key in ("python", *_NUMERIC)
                  if identity.get(key) != here[key]]
         if other:
-            warnings.warn(f"worker {address} of {scheduler!r} runs {', '.join(other)}: its results may differ "
+            warnings.warn(f"{_who(address)} of {scheduler!r} runs {', '.join(other)}: its results may differ "
                           f"from this machine's in the last bits", RuntimeWarning, stacklevel=2)
     return identities
+
+
+def _who(address: str) -> str:
+    return address if address == "the scheduler" else f"worker {address}"
 
 
 def _run_cluster(function: Callable[[T], R], work: list[T], scheduler: str, retries: int,
