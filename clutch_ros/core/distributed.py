@@ -295,7 +295,8 @@ class LocalProcessCluster:
     port, with its dashboard off, one thread and no nanny (so its pid is the
     worker itself), and :meth:`close` ends each by its pid. The workers import
     clutch_ros from ``pythonpath`` (default: the checkout this module is in) and
-    use one BLAS thread each.
+    use one BLAS thread each. Their logs go to ``log_dir`` (default: a
+    temporary folder that :meth:`close` removes).
 
     Examples
     --------
@@ -314,6 +315,7 @@ class LocalProcessCluster:
         self._subprocess = subprocess
         self.port = _free_port()
         self.address = f"tcp://127.0.0.1:{self.port}"
+        self._own_log_dir = log_dir is None  # a temporary folder, removed by close()
         self.log_dir = Path(log_dir or tempfile.mkdtemp(prefix="clutch_ros_dask_"))
         self.log_dir.mkdir(parents=True, exist_ok=True)
         root = pythonpath or str(_PACKAGE.parent)
@@ -378,6 +380,10 @@ class LocalProcessCluster:
         for log in self._logs:
             log.close()
         self._logs = []
+        if self._own_log_dir:
+            import shutil
+
+            shutil.rmtree(self.log_dir, ignore_errors=True)
 
     def __enter__(self) -> LocalProcessCluster:
         return self
