@@ -61,6 +61,26 @@ def test_sweep_on_the_cluster_writes_the_local_table(cluster: LocalProcessCluste
     assert remote == local
 
 
+def test_tune_on_the_cluster_finds_the_local_study(cluster: LocalProcessCluster) -> None:
+    from clutch_ros.analysis.tune import Scenario, TuneStudy, tune
+    from clutch_ros.analysis.tune import main as tune_main
+
+    study = TuneStudy(name="cluster", duration=2.0, scenarios=(
+        Scenario(mu=0.2), Scenario(mu=0.4, mass=916.0, pedal=0.3), Scenario(mu=0.15, grade=0.04),
+        Scenario(mu=0.3, plant="extended")))
+    local = tune("pi", study, trials=3, seed=1)
+    remote = tune("pi", study, trials=3, seed=1, scheduler=cluster.address)
+    # The scenarios ran in two parts on two workers: a batch of two launches rounds some metrics in the
+    # last bit otherwise than the batch of three, no more, so the study takes the same trials.
+    assert remote["best_params"] == local["best_params"]
+    np.testing.assert_allclose(remote["history"], local["history"], rtol=1e-12, atol=0)
+    for far, near in zip(remote["default_scenarios"], local["default_scenarios"], strict=True):
+        assert far.keys() == near.keys()
+        for key, value in near.items():
+            assert far[key] == (pytest.approx(value, rel=1e-12) if isinstance(value, float) else value), key
+    assert tune_main(["--controller", "pi", "--trials", "1", "--json", "--scheduler", "tcp://127.0.0.1:1"]) == 2
+
+
 def test_a_worker_killed_mid_run_and_every_point_comes_back_once(tmp_path: Path) -> None:
     points = [{"mu": round(0.15 + 0.01 * k, 2), "controller": "pi"} for k in range(12)]
     chunks = [([point], 0.8) for point in points]

@@ -76,6 +76,7 @@ from clutch_ros.control.batch import BATCH_STRATEGIES
 from clutch_ros.control.pi import PiParams
 from clutch_ros.control.reference import ReferenceParams
 from clutch_ros.control.supervisor import ControllerParams
+from clutch_ros.core.distributed import DistributedError, cluster_threads, run_map
 from clutch_ros.core.params import RPM, DrivelineParams, ParameterError
 from clutch_ros.core.provenance import git_revision
 
@@ -480,6 +481,25 @@ def evaluate(params: Candidate, scenarios: Sequence[Scenario], *, duration: floa
     return out
 
 
+def _evaluate_part(work: tuple[Candidate, list[Scenario], float]) -> list[dict[str, Any]]:
+    candidate, scenarios, duration = work
+    return evaluate(candidate, scenarios, duration=duration)
+
+
+def evaluate_on_cluster(params: Candidate, scenarios: Sequence[Scenario], *, scheduler: str, duration: float = 4.0,
+                        parts: int | None = None) -> list[dict[str, Any]]:
+    """:func:`evaluate` with the scenarios split into ``parts`` consecutive runs on the Dask cluster of ``scheduler``.
+
+    ``parts`` defaults to the cluster's worker threads. A part batches fewer
+    launches than the local run, which can round a metric otherwise in its last
+    bit (relative 1e-15); the rows, and so the trials, are the local ones.
+    """
+    count = max(1, min(len(scenarios), parts or cluster_threads(scheduler)))
+    bounds = np.linspace(0, len(scenarios), count + 1).round().astype(int)
+    work = [(params, list(scenarios[a:b]), duration) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
+    return [row for part in run_map(_evaluate_part, work, scheduler=scheduler, name="clutch_ros-tune") for row in part]
+
+
 def _plain(value: Any) -> Any:
     if value is None:
         return None
@@ -514,14 +534,16 @@ def _sampler(name: str, seed: int | None) -> Any:
 
 
 def tune(controller: str, study: TuneStudy, *, trials: int = 30, seed: int | None = 0, sampler: str = "tpe",
-         storage: str | None = None, progress: bool = False,
+         storage: str | None = None, progress: bool = False, scheduler: str | None = None,
          evaluator: Callable[[Candidate, Sequence[Scenario]], list[dict[str, Any]]] | None = None) -> dict[str, Any]:
     """Minimise the objective of ``controller`` over ``study``; ``trials`` is the study's total.
 
     The first trial of a new study is the shipped defaults. With ``storage``
     (an Optuna URL such as ``sqlite:///tune.db``) the study named
     ``<study>-<controller>`` is created or continued: only the trials it lacks
-    are run. Returns the summary :func:`main` prints with ``--json``.
+    are run. With ``scheduler`` (a Dask scheduler address) each trial's
+    scenarios run on that cluster (:func:`evaluate_on_cluster`), with the same
+    trials. Returns the summary :func:`main` prints with ``--json``.
     """
     import optuna
 
@@ -529,7 +551,17 @@ def tune(controller: str, study: TuneStudy, *, trials: int = 30, seed: int | Non
         raise TuneError(f"strategy {controller!r} cannot be tuned; choose one of {', '.join(SPACES)}")
     if trials < 1:
         raise TuneError(f"--trials must be at least 1, got {trials!r}")
-    run = evaluator or (lambda candidate, scenarios: evaluate(candidate, scenarios, duration=study.duration))
+    if evaluator is not None:
+        run = evaluator
+    elif scheduler is not None:
+        threads = cluster_threads(scheduler)
+
+        def run(candidate: Candidate, scenarios: Sequence[Scenario]) -> list[dict[str, Any]]:
+            return evaluate_on_cluster(candidate, scenarios, scheduler=scheduler, duration=study.duration,
+                                       parts=threads)
+    else:
+        def run(candidate: Candidate, scenarios: Sequence[Scenario]) -> list[dict[str, Any]]:
+            return evaluate(candidate, scenarios, duration=study.duration)
     default_rows = run(default_candidate(controller), study.scenarios)
     space = SPACES[controller]
 
@@ -641,6 +673,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--storage", help="Optuna storage URL (sqlite:///tune.db): the same study continues")
     parser.add_argument("--seed", type=int, default=0, help="sampler seed (default 0)")
     parser.add_argument("--sampler", choices=("tpe", "cmaes", "random"), default="tpe", help="default tpe")
+    parser.add_argument("--scheduler", metavar="ADDRESS",
+                        help="evaluate each trial's scenarios on the Dask cluster of this scheduler, e.g. "
+                             "tcp://127.0.0.1:8786 (pip install 'clutch_ros[cluster]'); the same result as here")
     return parser
 
 
@@ -661,12 +696,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         study = load_study(args.study)
         with _quiet_warnings():
             summary = tune(args.controller, study, trials=args.trials, seed=args.seed, sampler=args.sampler,
-                           storage=args.storage, progress=not args.json)
+                           storage=args.storage, progress=not args.json, scheduler=args.scheduler)
             if args.out is not None:
                 best = candidate_from_params(args.controller, summary["best_params"], full_gains=True,
                                              command=command)
                 summary["written"] = [str(p) for p in write_params_file(args.out, best, summary, command=command)]
-    except (TuneError, ParameterError) as exc:
+    except (TuneError, ParameterError, DistributedError) as exc:
         print(f"tune: {exc}", file=sys.stderr)
         return 2
     if args.json:
