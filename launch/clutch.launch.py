@@ -10,7 +10,10 @@ Arguments, node parameters and the readiness wait come from
 ends the launch before any node starts; the launch's values win over
 ``params_file:=``; the plant starts once the readiness probe has seen the
 other nodes and the recorder on their topics; a node that exits before the
-launch has ended ends it with a message, and leaves no empty bag behind.
+launch has ended ends it with a message naming the node and its exit code,
+and a non-zero result, and leaves no empty bag behind
+(:class:`~clutch_ros.ros.launch_args.ExitMonitor` decides, and is tested
+without ``launch``).
 """
 
 import datetime
@@ -41,10 +44,13 @@ from launch_ros.actions import Node
 from clutch_ros import __version__
 from clutch_ros.core.params import ParameterError
 from clutch_ros.ros.launch_args import (
+    ANALYZE,
     LAUNCH_ARGUMENTS,
+    READINESS,
+    ExitMonitor,
+    LaunchFailed,
     LaunchSettings,
     plant_readiness_command,
-    remove_empty_bag,
     write_override_files,
 )
 from clutch_ros.ros.launcher import check_domain, enclave, secure_environment
@@ -87,68 +93,49 @@ def _nodes(context):
     started = {name: Node(package="clutch_ros", executable=name, name=name, output="screen",
                           **_secure(secured, name), parameters=[*files, overrides[name]])
                for name in settings.nodes()}
-    plant, recorder = started["plant"], started["recorder"]
+    plant = started["plant"]
     others = [started[name] for name in settings.nodes() if name != "plant"]
     # The plant starts once every other node is up and the recorder subscribes to their topics.
-    ready = ExecuteProcess(cmd=plant_readiness_command(settings), name="readiness", output="screen")
-    state = {"stopping": False, "failed": False}
-
-    def interrupt(action):
-        return EmitEvent(event=SignalProcess(signal_number=signal.SIGINT, process_matcher=matches_action(action)))
-
-    def stop(message, failed):
-        """Stop the controller and reference, then the recorder; once it has closed the bag, analyse or end."""
-        state["stopping"], state["failed"] = True, failed
-        return [LogInfo(msg=message), interrupt(ready), *[interrupt(node) for node in reversed(others[1:])],
-                TimerAction(period=0.5, actions=[interrupt(recorder)])]
-
-    def on_ready(event, _context):
-        if state["stopping"]:
-            return None
-        if event.returncode == 0:
-            return [plant]
-        return stop(f"clutch.launch.py: the nodes were not ready (readiness probe exit code {event.returncode}); "
-                    "ending the launch", failed=True)
-
-    def on_plant_exit(event, _context):
-        if event.returncode == 0:
-            return stop("launch finished; stopping the nodes", failed=False)
-        return stop(f"clutch.launch.py: node 'plant' exited with code {event.returncode}; ending the launch",
-                    failed=True)
-
-    def on_early_exit(name):
-        def handler(event, _context):
-            if state["stopping"]:
-                return None
-            return stop(f"clutch.launch.py: node '{name}' exited with code {event.returncode} before the launch "
-                        "ended; ending the launch", failed=True)
-        return handler
-
-    def on_recorder_exit(event, _context):
-        actions = []
-        if not state["stopping"]:  # the recorder itself failed: stop the others now
-            actions = [LogInfo(msg=f"clutch.launch.py: node 'recorder' exited with code {event.returncode} before "
-                                   "the launch ended; ending the launch"),
-                       interrupt(ready), *[interrupt(node) for node in others[1:]]]
-            state["stopping"], state["failed"] = True, True
-        if not state["failed"]:
-            return [analyze]
-        kept = "removed the empty bag" if remove_empty_bag(bag) else "kept the bag"
-        return [*actions, LogInfo(msg=f"clutch.launch.py: launch failed; {kept} {bag}"),
-                EmitEvent(event=Shutdown(reason="a node failed"))]
-
+    ready = ExecuteProcess(cmd=plant_readiness_command(settings), name=READINESS, output="screen")
     # The interpreter running this launch file imports clutch_ros in every install layout,
     # whether or not the 'clutch_ros' console script is on PATH.
     analyze = ExecuteProcess(cmd=[sys.executable, "-m", "clutch_ros", "analyze", bag,
-                                  "--plot", os.path.join(bag, "launch.png")], output="screen")
+                                  "--plot", os.path.join(bag, "launch.png")], name=ANALYZE, output="screen")
+    processes = {**started, READINESS: ready, ANALYZE: analyze}
+    # What happens when a process exits is decided by the shared code (tested without launch).
+    monitor = ExitMonitor(settings.nodes(), bag)
+
+    def interrupt(name):
+        return EmitEvent(event=SignalProcess(signal_number=signal.SIGINT,
+                                             process_matcher=matches_action(processes[name])))
+
+    def fail(message):
+        raise LaunchFailed(message)  # ros2 launch: "Caught exception in launch ...", exit code 1
+
+    def on_exit(name):
+        def handler(event, _context):
+            decision = monitor.exited(name, event.returncode)
+            log = [LogInfo(msg=decision.message)] if decision.message else []
+            if decision.action == "start_plant":
+                return [plant]
+            if decision.action == "stop":
+                now = [interrupt(n) for n in decision.interrupt if n != "recorder"]
+                last = [TimerAction(period=0.5, actions=[interrupt("recorder")])] \
+                    if "recorder" in decision.interrupt else []
+                return [*log, *now, *last]
+            if decision.action == "analyze":
+                return [analyze]
+            if decision.action == "shutdown":
+                return [EmitEvent(event=Shutdown())]
+            if decision.action == "fail":
+                return [OpaqueFunction(function=lambda _c: fail(decision.message))]
+            return log
+        return handler
+
     return environment + others + [
         ready,
-        RegisterEventHandler(OnProcessExit(target_action=ready, on_exit=on_ready)),
-        RegisterEventHandler(OnProcessExit(target_action=plant, on_exit=on_plant_exit)),
-        *[RegisterEventHandler(OnProcessExit(target_action=started[name], on_exit=on_early_exit(name)))
-          for name in settings.nodes() if name not in ("recorder", "plant")],
-        RegisterEventHandler(OnProcessExit(target_action=recorder, on_exit=on_recorder_exit)),
-        RegisterEventHandler(OnProcessExit(target_action=analyze, on_exit=[EmitEvent(event=Shutdown())])),
+        *[RegisterEventHandler(OnProcessExit(target_action=action, on_exit=on_exit(name)))
+          for name, action in processes.items()],
         RegisterEventHandler(OnShutdown(on_shutdown=[OpaqueFunction(
             function=lambda _context: shutil.rmtree(parameter_dir, ignore_errors=True))])),
     ]

@@ -169,3 +169,75 @@ def test_an_empty_bag_is_removed_and_one_with_messages_kept(tmp_path):
     writer.close()
     assert not remove_empty_bag(kept) and kept.is_dir()
     assert not remove_empty_bag(tmp_path / "none")
+
+
+def _monitor(nodes=("recorder", "reference", "controller", "plant")):
+    from clutch_ros.ros.launch_args import ExitMonitor
+
+    removed: list[str] = []
+    monitor = ExitMonitor(nodes, "bags/b", remove_bag=lambda bag: removed.append(str(bag)) or True)
+    return monitor, removed
+
+
+def test_a_launch_that_runs_through_is_analysed_and_shut_down():
+    monitor, removed = _monitor()
+    assert monitor.exited("readiness", 0).action == "start_plant"
+    stop = monitor.exited("plant", 0)
+    assert (stop.action, stop.interrupt) == ("stop", ("readiness", "controller", "reference", "recorder"))
+    assert monitor.exited("controller", 0).action == "none"  # stopped by the launch
+    assert monitor.exited("reference", -2).action == "none"
+    assert monitor.exited("recorder", 0).action == "analyze"
+    assert monitor.exited("analyze", 0).action == "shutdown"
+    assert not monitor.failed and removed == []
+
+
+@pytest.mark.parametrize("name,code", [("controller", 1), ("reference", 0), ("controller", -11)])
+def test_a_node_exiting_at_start_fails_the_launch_naming_it_and_removes_the_empty_bag(name, code):
+    monitor, removed = _monitor()
+    stop = monitor.exited(name, code)
+    assert stop.action == "stop" and name not in stop.interrupt and stop.interrupt[-1] == "recorder"
+    assert f"node '{name}' exited with code {code}" in stop.message
+    assert monitor.exited("readiness", 1).action == "none"  # interrupted by the stop: not a second failure
+    end = monitor.exited("recorder", 0)
+    assert end.action == "fail" and removed == ["bags/b"]
+    assert f"node '{name}' exited with code {code} before the launch ended" in end.message
+    assert "removed the empty bag bags/b" in end.message
+
+
+def test_a_node_failing_while_the_plant_runs_stops_the_plant_too_and_the_launch_fails():
+    monitor, _ = _monitor()
+    monitor.exited("readiness", 0)
+    stop = monitor.exited("controller", 1)
+    assert stop.interrupt == ("readiness", "plant", "reference", "recorder")
+    assert monitor.exited("plant", 0).action == "none"  # its end after the interrupt does not clear the failure
+    assert monitor.exited("recorder", 0).action == "fail"
+
+
+@pytest.mark.parametrize("events,reason", [
+    ([("readiness", 1)], "the nodes were not ready (readiness probe exit code 1)"),
+    ([("readiness", 0), ("plant", 3)], "node 'plant' exited with code 3"),
+    ([("recorder", 2)], "node 'recorder' exited with code 2 before the launch ended"),
+    ([("readiness", 0), ("plant", 0), ("recorder", 1)], "node 'recorder' exited with code 1 while closing the bag"),
+])
+def test_every_failure_ends_the_launch_with_its_reason(events, reason):
+    monitor, _ = _monitor()
+    for name, code in events:
+        decision = monitor.exited(name, code)
+    if decision.action == "stop":
+        decision = monitor.exited("recorder", 0)
+    assert decision.action == "fail" and reason in decision.message, decision
+
+
+def test_a_failed_analysis_fails_the_launch_and_an_open_loop_launch_has_no_controller():
+    from clutch_ros.ros.launch_args import ExitMonitor
+
+    monitor, _ = _monitor(("recorder", "reference", "plant"))
+    monitor.exited("readiness", 0)
+    assert monitor.exited("plant", 0).interrupt == ("readiness", "reference", "recorder")
+    assert monitor.exited("recorder", 0).action == "analyze"
+    failed = monitor.exited("analyze", 1)
+    assert failed.action == "fail" and "the analysis exited with code 1" in failed.message
+    with pytest.raises(ParameterError, match="'controller' is not a process"):
+        monitor.exited("controller", 0)
+    with pytest.raises(ParameterError, match="'rogue'"):
+        ExitMonitor(("recorder", "rogue"), "b")

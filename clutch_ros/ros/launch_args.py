@@ -15,7 +15,12 @@ One source for both front ends, importable without ``launch`` or ``launch_ros``:
   under both, the launch's value is the last word in each section;
 * :func:`readiness_command`, the probe process whose exit code 0 says the
   nodes are in the graph and the recorder subscribes to every publisher the
-  plant waits for: the plant is started after it.
+  plant waits for: the plant is started after it;
+* :class:`ExitMonitor`, what the launch does when one of its processes exits
+  (start the plant, stop the nodes, analyse the bag, end the launch, or fail
+  it with a message and a non-zero result): ``clutch.launch.py`` turns each
+  :class:`ExitDecision` into ``launch`` actions, and raises :class:`LaunchFailed`
+  for a failed launch, which ``ros2 launch`` reports as an error, exit code 1.
 """
 
 from __future__ import annotations
@@ -38,15 +43,18 @@ from clutch_ros.control.base import strategy_names
 from clutch_ros.core.params import LOCKSTEP_COMMAND_TIMEOUT, RPM, ParameterError
 from clutch_ros.core.topics import TOPICS
 
-__all__ = ["LAUNCH_ARGUMENTS", "LOCKSTEP_COMMAND_TIMEOUT", "LaunchArgument", "LaunchArgumentError", "LaunchSettings",
-           "NODE_ORDER", "node_arguments", "node_parameters",
-           "plant_readiness_command", "readiness_command", "ready_topics", "remove_empty_bag",
+__all__ = ["ANALYZE", "LAUNCH_ARGUMENTS", "LOCKSTEP_COMMAND_TIMEOUT", "READINESS", "ExitDecision", "ExitMonitor",
+           "LaunchArgument", "LaunchArgumentError", "LaunchFailed", "LaunchSettings", "NODE_ORDER",
+           "node_arguments", "node_parameters", "plant_readiness_command", "readiness_command", "ready_topics",
+           "remove_empty_bag",
            "settings_from_namespace", "write_override_files"]
 
 NODE_ORDER = ("recorder", "reference", "controller", "plant")
 """Start order; the stop order is the reverse, with the plant ending by itself."""
-
-
+READINESS = "readiness"
+"""The name :class:`ExitMonitor` knows the readiness probe's process by."""
+ANALYZE = "analyze"
+"""The name :class:`ExitMonitor` knows the process analysing the bag by."""
 
 class LaunchArgumentError(ParameterError):
     """A launch argument is not one of its choices, or not a number where one is needed; names the argument."""
@@ -253,3 +261,118 @@ def remove_empty_bag(bag: str | Path) -> bool:
     if empty:
         shutil.rmtree(path, ignore_errors=True)
     return empty
+
+
+class LaunchFailed(RuntimeError):
+    """A launch ended because a process failed; the message names it, its exit code, and what became of the bag."""
+
+
+@dataclass(frozen=True)
+class ExitDecision:
+    """What the launch does after a process exited.
+
+    Attributes
+    ----------
+    action : str
+        ``"none"`` (nothing: the launch is stopping already), ``"start_plant"``,
+        ``"stop"`` (interrupt the processes of ``interrupt``, the recorder last
+        and once the others have had time to stop), ``"analyze"`` (start the
+        analysis of the bag), ``"shutdown"`` (the launch is done, result 0) or
+        ``"fail"`` (end the launch with ``message``, a non-zero result).
+    message : str
+        What to log; for ``"fail"``, why the launch failed.
+    interrupt : tuple of str
+        For ``"stop"``: the processes to interrupt (SIGINT), in this order.
+    """
+
+    action: str
+    message: str = ""
+    interrupt: tuple[str, ...] = ()
+
+
+class ExitMonitor:
+    """The decisions of ``clutch.launch.py`` when one of its processes exits, without ``launch``.
+
+    Parameters
+    ----------
+    nodes : sequence of str
+        The launch's nodes (:meth:`LaunchSettings.nodes`).
+    bag : str or Path
+        The bag directory; a failed launch removes it when it holds no message.
+    remove_bag : callable, optional
+        ``remove_bag(bag) -> bool``, whether it removed the bag (default :func:`remove_empty_bag`).
+
+    Every exit of a process goes to :meth:`exited`. The plant exiting with 0
+    ends the launch normally: the controller and the reference are stopped,
+    then the recorder, and the bag is analysed. Any node that exits before the
+    plant has finished fails the launch, and so do the plant or the analysis
+    exiting with a non-zero code and the readiness probe giving up: the other
+    processes are stopped, the recorder last, and once it has closed the bag the
+    launch ends with a :class:`LaunchFailed` message naming the process and its
+    exit code.
+
+    Raises
+    ------
+    LaunchArgumentError
+        A node that is not one of :data:`NODE_ORDER`.
+    """
+
+    def __init__(self, nodes: Sequence[str], bag: str | Path, remove_bag: Any = None) -> None:
+        unknown = sorted(set(nodes) - set(NODE_ORDER))
+        if unknown:
+            raise LaunchArgumentError("nodes", f"{unknown[0]!r} is not one of {', '.join(NODE_ORDER)}")
+        self.nodes = tuple(nodes)
+        self.bag = str(bag)
+        self._remove_bag = remove_bag or remove_empty_bag
+        self.stopping = False
+        self.failure = ""
+
+    @property
+    def failed(self) -> bool:
+        return bool(self.failure)
+
+    def _stop(self, exited: str, failure: str = "") -> ExitDecision:
+        """Stop all but ``exited``: the readiness probe, the nodes in reverse start order, the recorder last."""
+        self.stopping, self.failure = True, self.failure or failure
+        message = f"clutch.launch.py: {failure}; ending the launch" if failure else \
+            "launch finished; stopping the nodes"
+        order = (READINESS, *reversed([n for n in self.nodes if n != "recorder"]), "recorder")
+        return ExitDecision("stop", message, tuple(n for n in order if n != exited))
+
+    def _fail(self) -> ExitDecision:
+        kept = "removed the empty bag" if self._remove_bag(self.bag) else "kept the bag"
+        return ExitDecision("fail", f"clutch.launch.py: {self.failure}; {kept} {self.bag}")
+
+    def exited(self, name: str, returncode: int) -> ExitDecision:
+        """The decision after process ``name`` (a node, :data:`READINESS` or :data:`ANALYZE`) ended with ``returncode``.
+
+        Raises
+        ------
+        LaunchArgumentError
+            ``name`` is none of the launch's processes.
+        """
+        if name not in (*self.nodes, READINESS, ANALYZE):
+            raise LaunchArgumentError("process", f"{name!r} is not a process of this launch")
+        if name == ANALYZE:
+            if returncode == 0:
+                return ExitDecision("shutdown")
+            self.failure = f"the analysis exited with code {returncode}"
+            return ExitDecision("fail", f"clutch.launch.py: {self.failure}; kept the bag {self.bag}")
+        if name == "recorder":
+            if not self.stopping:
+                self.failure = f"node 'recorder' exited with code {returncode} before the launch ended"
+                self.stopping = True
+            elif returncode != 0 and not self.failed:
+                self.failure = f"node 'recorder' exited with code {returncode} while closing the bag"
+            return self._fail() if self.failed else ExitDecision("analyze")
+        if self.stopping:
+            return ExitDecision("none")  # stopped by the launch, or ending on its own meanwhile
+        if name == READINESS:
+            if returncode == 0:
+                return ExitDecision("start_plant")
+            return self._stop(name, f"the nodes were not ready (readiness probe exit code {returncode})")
+        if name == "plant" and returncode == 0:
+            return self._stop(name)
+        if name == "plant":
+            return self._stop(name, f"node 'plant' exited with code {returncode}")
+        return self._stop(name, f"node {name!r} exited with code {returncode} before the launch ended")
