@@ -271,3 +271,25 @@ def test_the_locator_cache_follows_its_variable_and_needs_no_home(monkeypatch: p
 
     monkeypatch.setattr(Path, "home", classmethod(no_home))
     assert cache_dir() is None                      # then the arrays are kept for the process only
+
+
+def test_a_pickled_tree_locator_answers_as_the_original() -> None:
+    """A controller built in a child process comes back pickled: the move the lookup writes into the float
+    array must be the one returned (a copied view would return the move of the pickling time forever)."""
+    import pickle
+
+    p = load_partition(packaged_partition_path())
+    tree = TreeLocator(p, warm_start=True)  # the arrays of the test above, kept for the process
+    copy = pickle.loads(pickle.dumps(tree))
+    rng = np.random.default_rng(5)
+    points = rng.uniform(p.center - p.halfwidth, p.center + p.halfwidth, (200, p.center.size))
+    moves = 0
+    for theta in points:
+        (u1, l1), (u2, l2) = tree.first_move(theta), copy.first_move(theta)
+        assert l1 == l2
+        if u1 is None:
+            assert u2 is None
+        else:
+            moves += 1
+            np.testing.assert_allclose(u2, u1, rtol=0, atol=1e-12)
+    assert moves > 100

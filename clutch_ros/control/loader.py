@@ -13,13 +13,18 @@ built in a child process (``python -m clutch_ros.control.loader``), niced and
 under the normal scheduler, and come back pickled, so that their CPU time is
 not taken from the thread that answers states; this process only unpickles
 the controller and gives it its first step. That work holds the interpreter
-lock, so (1) the strategy modules are best imported before the node spins
-(:func:`preload`), (2) while a build runs here the interpreter switches threads
-every :data:`BUILD_SWITCH_INTERVAL` s, and (3) the build thread keeps the
-scheduling policy it inherited: lowered under a real-time control thread, it
-would be preempted by any other process while holding the lock the control
-thread waits for (priority inversion). The child process runs niced under the
-normal scheduler.
+lock, so (1) the strategy modules are best imported, and the explicit MPC's
+compiled lookup loaded, before the node spins (:func:`preload`): the first
+call of a numba function in a process sets up numba's compiler, 2-5 s with the
+lock held; (2) the controller comes back with its arrays out of band (pickle
+protocol 5), read from the pipe into their own buffers while the lock is free,
+so that unpickling takes a fraction of a millisecond instead of 7-70 ms for the
+34 MB of the packaged partition's locator; (3) while a build runs here the
+interpreter switches threads every :data:`BUILD_SWITCH_INTERVAL` s; and (4) the
+build thread keeps the scheduling policy it inherited: lowered under a
+real-time control thread, it would be preempted by any other process while
+holding the lock the control thread waits for (priority inversion). The child
+process runs niced under the normal scheduler.
 """
 
 from __future__ import annotations
@@ -27,13 +32,17 @@ from __future__ import annotations
 import contextlib
 import os
 import pickle
+import struct
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable, Collection, Iterator, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import IO, Any
+
+import numpy as np
 
 from clutch_ros.control.base import STRATEGIES, Controller, controller_class, make_controller
 from clutch_ros.core.params import DrivelineParams
@@ -82,11 +91,20 @@ def preload(strategies: Collection[str] | None = None) -> float:
     """Import the modules of ``strategies`` (default: every strategy); return the seconds it took.
 
     Imports hold the interpreter lock for seconds (the explicit MPC's brings
-    numba): done before a node spins, they take nothing from its control path.
+    numba), and so does the first call of a numba function in a process: with
+    ``empc`` among ``strategies`` its compiled lookup is loaded here too
+    (:func:`~clutch_ros.mpc.kernel.load_lookup`; compiled and written to numba's
+    disk cache the first time, about 12 s on the development machine). Done
+    before a node spins, they take nothing from its control path.
     """
     start = time.monotonic()
-    for name in STRATEGIES if strategies is None else strategies:
+    names = list(STRATEGIES if strategies is None else strategies)
+    for name in names:
         controller_class(name)
+    if "empc" in names:
+        from clutch_ros.mpc.kernel import load_lookup
+
+        load_lookup()  # numba's compiler set up and the lookup's code loaded (compiled once if not on disk)
     return time.monotonic() - start
 
 
@@ -135,24 +153,74 @@ def build_in_process(strategy: str, plant: DrivelineParams, options: Mapping[str
              "except OSError:\n"
              "    pass\n"
              "runpy.run_module('clutch_ros.control.loader', run_name='__main__')\n")
-    with _normal_policy_here():
+    with tempfile.TemporaryFile() as err, _normal_policy_here():
         proc = subprocess.Popen([sys.executable, "-c", start], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE)
-    assert proc.stdin is not None
-    proc.stdin.write(request)
-    proc.stdin.close()
-    proc.stdin = None  # written and closed: communicate() only reads
-    if started is not None:
-        started(proc)
-    out, err = proc.communicate()
-    if proc.returncode != 0 or not out:
-        text = err.decode(errors="replace").strip().splitlines()
-        raise RuntimeError(text[-1] if text else f"build process exited with code {proc.returncode}")
-    status, payload = pickle.loads(out)
+                                stderr=err)
+        assert proc.stdin is not None and proc.stdout is not None
+        proc.stdin.write(request)
+        proc.stdin.close()
+        if started is not None:
+            started(proc)
+        try:
+            reply = _read_reply(proc.stdout)
+        finally:
+            proc.stdout.close()
+            proc.wait()
+        if proc.returncode != 0 or reply is None:
+            err.seek(0)
+            text = err.read().decode(errors="replace").strip().splitlines()
+            raise RuntimeError(text[-1] if text else f"build process exited with code {proc.returncode}")
+    status, payload = reply
     if status != "ok":
         raise RuntimeError(payload)
     controller: Controller = payload
     return controller
+
+
+_COUNT = struct.Struct("<Q")
+
+
+def _write_reply(out: IO[bytes], reply: object) -> None:
+    """Write ``reply`` pickled with its large buffers (numpy arrays) out of band: the sizes, the pickle, the buffers."""
+    buffers: list[pickle.PickleBuffer] = []
+    data = pickle.dumps(reply, protocol=5, buffer_callback=buffers.append)
+    raws = [b.raw() for b in buffers]
+    out.write(_COUNT.pack(len(raws)) + b"".join(_COUNT.pack(n) for n in (len(data), *(r.nbytes for r in raws))))
+    out.write(data)
+    for raw in raws:
+        out.write(raw)
+    out.flush()
+
+
+def _read_reply(stream: IO[bytes]) -> Any:
+    """The reply :func:`_write_reply` wrote, or None when the stream ends first.
+
+    Each buffer is read straight into an array of its own (the reads run with
+    the interpreter lock released), so the arrays come back writable and
+    unpickling only builds the objects around them.
+    """
+    head = stream.read(_COUNT.size)
+    if len(head) < _COUNT.size:
+        return None
+    (count,) = _COUNT.unpack(head)
+    sizes_raw = stream.read(_COUNT.size * (count + 1))
+    if len(sizes_raw) < _COUNT.size * (count + 1):
+        return None
+    size, *sizes = struct.unpack(f"<{count + 1}Q", sizes_raw)
+    data = stream.read(size)
+    if len(data) < size:
+        return None
+    buffers = []
+    for n in sizes:
+        buffer = np.empty(n, dtype=np.uint8)
+        view, done = memoryview(buffer), 0
+        while done < n:
+            got = stream.readinto(view[done:])  # type: ignore[attr-defined]
+            if not got:
+                return None
+            done += got
+        buffers.append(buffer)
+    return pickle.loads(data, buffers=buffers)
 
 
 class StrategyLoader:
@@ -288,12 +356,11 @@ def _child() -> int:
     """Build the controller asked for on stdin and write it, pickled, to stdout (started niced, SCHED_OTHER)."""
     strategy, plant, options = pickle.loads(sys.stdin.buffer.read())
     try:
-        reply = ("ok", make_controller(strategy, plant, options))
-        data = pickle.dumps(reply)
+        reply: tuple[str, object] = ("ok", make_controller(strategy, plant, options))
+        pickle.dumps(reply, protocol=5, buffer_callback=lambda _: None)  # fails here, not half written
     except Exception as exc:  # sent back as the reason
-        data = pickle.dumps(("error", f"{type(exc).__name__}: {exc}"))
-    sys.stdout.buffer.write(data)
-    sys.stdout.buffer.flush()
+        reply = ("error", f"{type(exc).__name__}: {exc}")
+    _write_reply(sys.stdout.buffer, reply)
     return 0
 
 

@@ -55,7 +55,7 @@ from clutch_ros.mpc.partition import Partition
 from clutch_ros.mpc.problem import MpcProblem
 from clutch_ros.mpc.region_tree import locator_arrays
 
-__all__ = ["TreeLocator", "INSIDE_TOL"]
+__all__ = ["TreeLocator", "INSIDE_TOL", "LOOKUP_SIGNATURE", "load_lookup"]
 
 INSIDE_TOL = 1e-9
 """Halfspace slack under which a point counts as inside a region (as in :mod:`~clutch_ros.mpc.locate`)."""
@@ -217,6 +217,23 @@ _in_bounding_box = numba.njit(cache=True, inline="always")(_in_bounding_box)
 _walk = numba.njit(cache=True)(_walk)
 lookup = numba.njit(cache=True)(_lookup)
 
+LOOKUP_SIGNATURE = (numba.types.float64[::1], numba.types.float64[::1], numba.types.int64[::1])
+"""The one signature :func:`lookup` is called with: ``theta``, the float array and the integer array, contiguous."""
+
+
+def load_lookup() -> bool:
+    """Make :func:`lookup`'s machine code ready in this process (from numba's disk cache, else compiled).
+
+    The first call of a numba function in a process also sets up numba's
+    compiler (its imports and typing registries): seconds that hold the
+    interpreter lock. A process that answers states in one thread while
+    another makes a :class:`TreeLocator` calls this before it answers any.
+    Returns whether the code came from the disk cache.
+    """
+    hits = sum(lookup.stats.cache_hits.values())
+    lookup.compile(LOOKUP_SIGNATURE)
+    return sum(lookup.stats.cache_hits.values()) > hits
+
 
 class TreeLocator:
     """The point location of :class:`~clutch_ros.mpc.locate.ValueLocator` on a tree of boxes, compiled.
@@ -253,6 +270,15 @@ class TreeLocator:
         """Forget the regions of the previous call (the warm start)."""
         last = self._ints[layout.LAST]
         self._ints[last:last + self._ints[layout.NSEQ]] = -1
+
+    def __getstate__(self) -> dict[str, object]:
+        state = dict(self.__dict__)
+        del state["_u"]  # a view of ``_floats``, where the lookup writes the move; pickle would copy it
+        return state
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        self.__dict__.update(state)
+        self._u = self._floats[self._ints[layout.F_U]:self._ints[layout.F_U] + self._ints[layout.NU]]
 
     in_box = ValueLocator.in_box
 
