@@ -17,14 +17,40 @@ from rosbags.rosbag2 import Reader as RosbagsReader
 from rosbags.typesys import Stores, get_typestore
 from rosgraph_msgs.msg import Clock
 
+from clutch_ros.control.base import make_controller
+from clutch_ros.control.supervisor import ControllerParams, controller_options
+from clutch_ros.core.params import DrivelineParams
 from clutch_ros.ros import messages
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
-SWITCHES = ("mpc", "pwlq")
-"""The strategies switched to, from pwlq: the online MPC takes seconds to build (its modules, its solver)."""
+CASES = {
+    # real time: the explicit MPC, its locator on disk already, while ten short-lived participants join, echo
+    # one message and leave; the niced child still took 13 s to build it at a load average of 11 (from an empty
+    # cache 10-36 s, more than a launch should last in a test)
+    "realtime": ("empc", 20.0, 10, True),
+    # lock-step: the online MPC from an empty cache, which takes seconds to build (its modules, its solver)
+    "lockstep": ("mpc", 12.0, 0, False),
+}
+"""Per mode: the strategy switched to from pwlq (and back), the launch's duration (s), the echo visitors, whether
+the locator cache is warm."""
 FIRST_SWITCH_S = 1.0
 """Simulated time of the first switch; each further one follows 0.5 s after the previous took effect."""
+ECHO = """
+import sys, time, rclpy
+from geometry_msgs.msg import TwistStamped
+rclpy.init()
+node = rclpy.create_node('echo_once')
+got = []
+node.create_subscription(TwistStamped, '/vehicle/twist', got.append, 10)
+end = time.monotonic() + 20
+while not got and time.monotonic() < end:
+    rclpy.spin_once(node, timeout_sec=0.1)
+node.destroy_node()
+rclpy.shutdown()
+sys.exit(0 if got else 1)
+"""
+"""A visitor as ``ros2 topic echo --once /vehicle/twist`` is: joins, takes one message, leaves."""
 
 
 def read_bag(bag: Path) -> dict[str, list[tuple[int, object]]]:
@@ -46,17 +72,24 @@ def values(msg: object) -> dict[str, str]:
 
 @pytest.mark.parametrize("mode", [
     pytest.param("realtime", marks=pytest.mark.xfail(
-        strict=False, reason="a real-time switch can still trip the fail-safe on this 2-core machine "
-                             "(a stall in the plant's loop while a strategy is built; cause open)")),
+        strict=False, reason="real time on this loaded 2-core machine (load average 5-13) still has fail-safe "
+                             "events away from the switch: in the runs looked at, a plant sample 65-322 ms late, or "
+                             "commands missing for 60 ms with every answer under 1.2 ms, 7 s after the switches; "
+                             "the answers around the handover stayed under 1 ms")),
     "lockstep",
 ])
 def test_switches_keep_every_state_answered_and_never_trip_the_failsafe(mode, ros_peer, tmp_path, request):
+    target, duration, echoes, warm = CASES[mode]
+    switches = (target, "pwlq")
     bag = tmp_path / "bag"
     env = os.environ.copy()
-    env["CLUTCH_ROS_CACHE_DIR"] = str(tmp_path / "cache")  # empty: nothing built before
-    (tmp_path / "cache").mkdir()
-    cmd = [sys.executable, "-m", "clutch_ros", "launch", "--mode", mode, "--duration", "12.0", "--controller", "pwlq",
-           "--bag", str(bag), "--no-plot", "--json"]
+    if warm:  # the session's cache, with the packaged partition's locator in it
+        make_controller(target, DrivelineParams(), controller_options(target, ControllerParams()))
+    else:
+        env["CLUTCH_ROS_CACHE_DIR"] = str(tmp_path / "cache")  # empty: nothing built before
+        (tmp_path / "cache").mkdir()
+    cmd = [sys.executable, "-m", "clutch_ros", "launch", "--mode", mode, "--duration", str(duration),
+           "--controller", "pwlq", "--bag", str(bag), "--no-plot", "--json"]
     if mode == "lockstep":
         cmd += ["--params-file", str(tmp_path / "pace.yaml")]
         (tmp_path / "pace.yaml").write_text("plant:\n  ros__parameters:\n    lockstep_speed_limit: 1.0\n")
@@ -74,13 +107,26 @@ def test_switches_keep_every_state_answered_and_never_trip_the_failsafe(mode, ro
     with open(tmp_path / "launch.log", "wb") as log:
         launch = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
     request.addfinalizer(lambda: launch.poll() is None and launch.kill())
+    visitors: list[subprocess.Popen[bytes]] = []
+
+    def end_visitors() -> None:
+        for visitor in visitors:
+            if visitor.poll() is None:
+                visitor.kill()
+            visitor.wait()
+
+    request.addfinalizer(end_visitors)
     answers: list[tuple[str, float, bool, str]] = []
-    pending = list(SWITCHES)
+    pending = list(switches)
     future = None
     sent = 0.0
     due_ns = round(FIRST_SWITCH_S * 1e9)
     while launch.poll() is None:
         ros_peer.executor.spin_once(timeout_sec=0.005)
+        # one visitor after another once the launch runs, while the first switch is pending
+        if sim_ns[0] >= 0 and len(visitors) < echoes and all(v.poll() is not None for v in visitors):
+            visitors.append(subprocess.Popen([sys.executable, "-c", ECHO], env=env, stdout=subprocess.DEVNULL,
+                                             stderr=subprocess.DEVNULL, start_new_session=True))
         if answers and answers[-1][0] in active:
             due_ns = max(due_ns, active[answers[-1][0]] + 500_000_000)
         if (future is None and pending and sim_ns[0] >= due_ns and client.service_is_ready()
@@ -93,9 +139,11 @@ def test_switches_keep_every_state_answered_and_never_trip_the_failsafe(mode, ro
             result = future.result().results[0]
             answers.append((pending.pop(0), time.monotonic() - sent, result.successful, result.reason))
             future = None
+    end_visitors()
     out = (tmp_path / "launch.log").read_text()
     assert launch.returncode == 0, out
-    assert [(name, ok) for name, _, ok, _ in answers] == [("mpc", True), ("pwlq", True)], (answers, out)
+    assert [(name, ok) for name, _, ok, _ in answers] == [(target, True), ("pwlq", True)], (answers, out)
+    assert len(visitors) >= min(echoes, 3)  # one after another: some 4 s each at a load average of 11
     # Accepted and pending at once (the slack is the service round trip on a loaded machine).
     assert all(seconds < 0.5 for _, seconds, _, _ in answers), answers
 
@@ -104,17 +152,21 @@ def test_switches_keep_every_state_answered_and_never_trip_the_failsafe(mode, ro
     commands = {stamp for stamp, _ in topics["/clutch/command"]}
     unanswered = len(states - commands)
     plant = values(topics["/driveline/status"][-1][1])
-    assert int(plant["failsafe_events"]) == 0, (plant, out)
+    # where a fail-safe came from: a late plant sample (deadline error) or a late answer (round trip), in ms
+    late = [(stamp * 1e-9, float(v["deadline_error_us"]) * 1e-3, float(v["round_trip_us"]) * 1e-3)
+            for stamp, v in ((stamp, values(msg)) for stamp, msg in topics["/driveline/status"])
+            if float(v["deadline_error_us"]) > 20_000 or float(v["round_trip_us"]) > 20_000]
+    assert int(plant["failsafe_events"]) == 0, (late, plant, out)
     if mode == "lockstep":
         assert unanswered == 0
     else:
         assert unanswered <= 0.01 * len(states), (unanswered, len(states))
     status = [(stamp, values(msg)) for stamp, msg in topics["/controller/status"]]
     active = [s["strategy"] for _, s in status]
-    # pwlq, then mpc, then pwlq again, each switch once and pending for a while before it takes effect.
+    # pwlq, then the target, then pwlq again, each switch once and pending for a while before it takes effect.
     runs = [name for k, name in enumerate(active) if k == 0 or active[k - 1] != name]
-    assert runs == ["pwlq", "mpc", "pwlq"], runs
-    assert any(s["pending_strategy"] == "mpc" and s["strategy"] == "pwlq" for _, s in status)
+    assert runs == ["pwlq", target, "pwlq"], runs
+    assert any(s["pending_strategy"] == target and s["strategy"] == "pwlq" for _, s in status)
     assert int(status[-1][1]["switches"]) == 2
     assert len(topics.get("/driveline/launch", [])) >= 1  # the latched start-of-launch announcement
     metrics = json.loads(out.strip().splitlines()[-1])
