@@ -50,7 +50,6 @@ from clutch_ros.ros.launch_args import (
     ExitMonitor,
     LaunchFailed,
     LaunchSettings,
-    node_environment,
     plant_readiness_command,
     write_override_files,
 )
@@ -74,7 +73,7 @@ def _nodes(context):
     except ParameterError as exc:
         raise RuntimeError(f"clutch.launch.py: {exc}") from None
     # The same domain check as 'clutch_ros launch', before any node starts.
-    env = node_environment(os.environ)  # the same transport default as 'clutch_ros launch'
+    env = dict(os.environ)
     if value["keystore"]:
         env = secure_environment(env, pathlib.Path(value["keystore"]))
     refused = check_domain(env, free_domain=value["free_domain"].lower() == "true",

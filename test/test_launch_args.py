@@ -241,15 +241,3 @@ def test_a_failed_analysis_fails_the_launch_and_an_open_loop_launch_has_no_contr
         monitor.exited("controller", 0)
     with pytest.raises(ParameterError, match="'rogue'"):
         ExitMonitor(("recorder", "rogue"), "b")
-
-
-def test_the_nodes_run_fast_dds_over_udp_unless_the_caller_chose_its_transports(monkeypatch):
-    from clutch_ros.ros import launcher
-    from clutch_ros.ros.launch_args import node_environment
-
-    assert node_environment({"A": "1"}) == {"A": "1", "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"}
-    assert node_environment({"FASTDDS_BUILTIN_TRANSPORTS": "DEFAULT"})["FASTDDS_BUILTIN_TRANSPORTS"] == "DEFAULT"
-    monkeypatch.delenv("FASTDDS_BUILTIN_TRANSPORTS", raising=False)
-    assert launcher._ros_environment()["FASTDDS_BUILTIN_TRANSPORTS"] == "UDPv4"
-    monkeypatch.setenv("FASTDDS_BUILTIN_TRANSPORTS", "SHM")
-    assert launcher._ros_environment()["FASTDDS_BUILTIN_TRANSPORTS"] == "SHM"

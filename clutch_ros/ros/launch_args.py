@@ -44,10 +44,10 @@ from clutch_ros.core.params import LOCKSTEP_COMMAND_TIMEOUT, RPM, ParameterError
 from clutch_ros.core.topics import TOPICS
 
 __all__ = ["ANALYZE", "LAUNCH_ARGUMENTS", "LOCKSTEP_COMMAND_TIMEOUT", "READINESS", "ExitDecision", "ExitMonitor",
-           "LaunchArgument", "LaunchArgumentError", "LaunchFailed", "LaunchSettings", "NODE_ENVIRONMENT",
-           "NODE_ORDER", "node_arguments", "node_environment", "node_parameters", "plant_readiness_command",
-           "readiness_command", "ready_topics", "remove_empty_bag", "settings_from_namespace",
-           "write_override_files"]
+           "LaunchArgument", "LaunchArgumentError", "LaunchFailed", "LaunchSettings", "NODE_ORDER",
+           "node_arguments", "node_parameters", "plant_readiness_command", "readiness_command", "ready_topics",
+           "remove_empty_bag",
+           "settings_from_namespace", "write_override_files"]
 
 NODE_ORDER = ("recorder", "reference", "controller", "plant")
 """Start order; the stop order is the reverse, with the plant ending by itself."""
@@ -55,17 +55,6 @@ READINESS = "readiness"
 """The name :class:`ExitMonitor` knows the readiness probe's process by."""
 ANALYZE = "analyze"
 """The name :class:`ExitMonitor` knows the process analysing the bag by."""
-NODE_ENVIRONMENT = {"FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"}
-"""Environment defaults of the launch's nodes (a value the caller's environment sets wins).
-
-Fast DDS over UDP on the loopback only, without its shared-memory transport: in real time,
-with participants joining, echoing a message and leaving during the launch, the plant's
-loop stalled more often with shared memory (docs/ros.md, bench/results/introspection.json)."""
-
-
-def node_environment(env: Mapping[str, str]) -> dict[str, str]:
-    """``env`` with :data:`NODE_ENVIRONMENT`'s values where ``env`` has none."""
-    return {**NODE_ENVIRONMENT, **env}
 
 class LaunchArgumentError(ParameterError):
     """A launch argument is not one of its choices, or not a number where one is needed; names the argument."""

@@ -30,7 +30,6 @@ from clutch_ros.ros.domain_check import OCCUPIED, Occupant, refusal
 from clutch_ros.ros.launch_args import (
     LOCKSTEP_COMMAND_TIMEOUT,  # noqa: F401 - part of this module's interface
     NODE_ORDER,
-    node_environment,
     readiness_command,
     ready_topics,
     settings_from_namespace,
@@ -76,7 +75,7 @@ def _ros_environment() -> dict[str, str]:
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env.setdefault("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp")
     env.setdefault("PYTHONUNBUFFERED", "1")
-    return node_environment(env)  # Fast DDS over UDPv4 unless the caller chose its transports
+    return env
 
 
 def node_arguments(args: argparse.Namespace, bag: Path, config_dir: Path) -> dict[str, list[str]]:
