@@ -254,6 +254,10 @@ def wait_for_peers(node: PlantNode, executor: Waiter) -> bool:
     return False
 
 
+FIRST_OFFER_NS = 100_000_000
+"""In lock-step, how often the plant offers sample 0 again while nothing has answered it."""
+
+
 def run_lockstep(node: PlantNode, executor: Waiter) -> None:
     """Advance one sample each time the command stamped for the current sample has arrived."""
     started = node.settings.values.open_loop
@@ -268,11 +272,14 @@ def run_lockstep(node: PlantNode, executor: Waiter) -> None:
         node.publish()
         if not node.settings.values.open_loop:
             published = time.monotonic_ns()
+            # Until the first answer, sample 0 goes out again every FIRST_OFFER_NS: an offer
+            # made before every reader had matched is lost to it, and need not cost a time-out.
+            patience = node.guard.timeout_ns if started else min(node.guard.timeout_ns, FIRST_OFFER_NS)
             while node.guard.latest_stamp_ns != node.stamp_ns:
                 waited = time.monotonic_ns() - published
-                if waited > node.guard.timeout_ns:
+                if waited > patience:
                     break
-                executor.spin_once(timeout_sec=(node.guard.timeout_ns - waited) * 1e-9)
+                executor.spin_once(timeout_sec=(patience - waited) * 1e-9)
             if node.guard.latest_stamp_ns != node.stamp_ns and not started:
                 continue  # nothing has answered yet: offer the first sample again
             started = True
