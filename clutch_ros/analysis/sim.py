@@ -17,6 +17,17 @@ and the command that answered it. The plant publishes one last sample when its
 duration is reached, and the controller answers it, so a launch of duration
 ``D`` has ``round(D / t_s) + 1`` rows.
 
+What the controller reads. With ``sensors`` ideal and ``state_source``
+``measured`` (the defaults) it reads the true plant values. ``sensors``
+production measures each sample with a
+:class:`~clutch_ros.plant.sensors.SensorModel` (the plant node's
+``/driveline/sensors``); ``state_source`` ``estimated`` feeds those readings
+and the command applied since the last sample to a
+:class:`~clutch_ros.estimation.hybrid.DrivelineEstimator` (the estimator
+node), and the controller reads its estimate for the sample
+(:meth:`~clutch_ros.estimation.hybrid.DrivelineEstimator.measurement`). The
+trace always holds the true states, and the estimate where there is one.
+
 Which parameters the controller sees. The launcher gives the true friction
 coefficient, the plant model and the initial conditions to the plant node
 alone; the controller and reference nodes read the other driveline
@@ -48,13 +59,18 @@ from clutch_ros.control.supervisor import ControllerParams, Supervisor, controll
 from clutch_ros.core.params import RPM, DrivelineParams, load_ros_params_file
 from clutch_ros.core.signals import Command
 from clutch_ros.core.trace import RunTrace
+from clutch_ros.estimation.hybrid import DrivelineEstimator, EstimatorParams
 from clutch_ros.plant.driveline import Driveline
+from clutch_ros.plant.sensors import SensorFault, SensorModel, SensorParams
 
-__all__ = ["PLANT_ONLY_FIELDS", "Disturbance", "StepDisturbance", "simulate", "design_parameters",
+__all__ = ["PLANT_ONLY_FIELDS", "STATE_SOURCES", "Disturbance", "StepDisturbance", "simulate", "design_parameters",
            "mpc_launch", "main"]
 
 PLANT_ONLY_FIELDS = ("clutch_mu", "plant_model", "initial_engine_speed", "initial_vehicle_speed")
 """Driveline parameters only the plant knows: the controller design keeps their defaults."""
+
+STATE_SOURCES = ("measured", "estimated")
+"""What the controller reads: the sensor values themselves, or the estimator's estimate from them."""
 
 Disturbance = Callable[[float, Command], Command]
 """``disturbance(t, command) -> command`` acts between the supervisor and the plant (t in s)."""
@@ -103,7 +119,8 @@ def simulate(*, controller: str, plant: DrivelineParams, reference: ReferencePar
              controller_params: ControllerParams | None = None, duration: float = 3.0,
              disturbance: Disturbance | None = None, design: DrivelineParams | None = None,
              options: dict[str, Any] | None = None, pedal: float | None = None,
-             reuse: bool = False) -> RunTrace:
+             reuse: bool = False, sensors: SensorParams | None = None, state_source: str = "measured",
+             estimator: EstimatorParams | None = None, faults: Sequence[SensorFault] = ()) -> RunTrace:
     """One closed-loop launch, headless, in the loop order of the lock-step nodes.
 
     Parameters
@@ -135,15 +152,33 @@ def simulate(*, controller: str, plant: DrivelineParams, reference: ReferencePar
         plant parameters) instead of building them again; both are reset
         before the launch. For sweeps: an explicit MPC partition takes a third
         of a second to load, the plant's mode maps about a millisecond.
+    sensors : SensorParams, optional
+        What the TCU reads; default ideal (the true values).
+    state_source : str
+        ``'measured'``: the controller reads the sensors; ``'estimated'``: the
+        estimator's estimate from them (:data:`STATE_SOURCES`).
+    estimator : EstimatorParams, optional
+        Settings of the estimator (with ``state_source`` ``'estimated'``).
+    faults : sequence of SensorFault, optional
+        Sensor failures injected into the sensor model.
 
     Returns
     -------
     RunTrace
         One row per plant sample, with the reference, the command answering the
         sample and the controller's compute time (``time.perf_counter_ns``
-        around the supervisor step, in us).
+        around the supervisor step, in us); with an estimator, its estimate
+        (``estimated_*``) and whether it holds a sensor fault (``sensor_fault``).
+        The metadata's ``fault_times`` maps each detected channel to its
+        detection time (s).
     """
     check_duration(duration)
+    if state_source not in STATE_SOURCES:
+        raise ValueError(f"state_source {state_source!r} is not one of {', '.join(STATE_SOURCES)}")
+    sensors = sensors or SensorParams()
+    if sensors.sensor_model == "production" and state_source == "measured":
+        raise ValueError("sensor_model 'production' reads no shaft torque and gives NaN where a sensor has no "
+                         "value; the controller needs state_source 'estimated' with it")
     reference = reference or ReferenceParams()
     controller_params = controller_params or ControllerParams()
     design = design or design_parameters(plant)
@@ -158,6 +193,11 @@ def simulate(*, controller: str, plant: DrivelineParams, reference: ReferencePar
     else:
         law = make_controller(controller, design, constructor_options)
     supervisor = Supervisor(law, design, controller_params)
+    sensing = sensors.sensor_model != "ideal" or bool(faults)
+    sensor_model = SensorModel(sensors, plant, faults=tuple(faults)) if sensing else None
+    filt = DrivelineEstimator(estimator, design, sensors) if state_source == "estimated" else None
+    estimates: list[tuple[float, ...]] = []
+    sent: Command | None = None  # the command the estimator saw on /clutch/command at the last sample
 
     records: list[tuple[Any, ...]] = []
     record = records.append
@@ -167,9 +207,16 @@ def simulate(*, controller: str, plant: DrivelineParams, reference: ReferencePar
     for k in range(steps + 1):
         stamp = sample.stamp_ns
         y = sample.measurement()
+        sensed = sensor_model.measure(sample) if sensor_model is not None else y
+        read = sensed
+        if filt is not None:
+            estimate = filt.step(sensed, sent)
+            read = filt.measurement(estimate, sensed)
+            estimates.append((read.engine_speed, read.clutch_speed, read.wheel_speed, read.shaft_torque,
+                              read.engine_torque, estimate.clutch_mu, float(bool(estimate.health.faults))))
         ref = generator.sample(stamp, pedal=pedal)
         start = clock()
-        out = step(y, ref)
+        out = step(read, ref)
         elapsed = clock() - start
         command = out.command
         record((stamp, y.engine_speed, y.clutch_speed, y.wheel_speed, y.engine_torque, y.clutch_torque,
@@ -180,6 +227,7 @@ def simulate(*, controller: str, plant: DrivelineParams, reference: ReferencePar
         if k < steps:
             applied = command if disturbance is None else disturbance(stamp * 1e-9, command)
             sample = driveline.step(applied)
+            sent = command
 
     table = np.array(records, dtype=float)
     columns: dict[str, Any] = {name: table[:, j] for j, name in enumerate(_COLUMNS) if name}
@@ -189,11 +237,21 @@ def simulate(*, controller: str, plant: DrivelineParams, reference: ReferencePar
     for name in ("controller_mode", "controller_region"):
         columns[name] = columns[name].astype(np.int64)
     columns["strategy"] = np.full(len(records), controller, dtype=object)
+    if filt is not None:
+        est = np.array(estimates, dtype=float)
+        for j, name in enumerate(("estimated_engine_speed", "estimated_clutch_speed", "estimated_wheel_speed",
+                                  "estimated_shaft_torque", "estimated_engine_torque", "estimated_clutch_mu")):
+            columns[name] = est[:, j]
+        columns["sensor_fault"] = est[:, 6] != 0.0
     metadata = {
         "source": "clutch_ros.analysis.sim", "version": __version__, "controller": controller, "duration": duration,
         "plant": _values(plant), "design": _values(design), "reference": _values(reference),
         "controller_params": _values(controller_params), "options": dict(options or {}),
         "pedal": pedal, "disturbance": repr(disturbance) if disturbance is not None else None,
+        "sensors": _values(sensors), "state_source": state_source,
+        "estimator": _values(filt.params) if filt is not None else None,
+        "faults": [dataclasses.asdict(f) for f in faults],
+        "fault_times": dict(filt.fault_times) if filt is not None else {},
     }
     return RunTrace.from_columns(columns, metadata=metadata, lock_band=controller_params.lock_band)
 
@@ -243,6 +301,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--plant", choices=("reduced", "extended"), default="reduced", help="plant model")
     parser.add_argument("--engine-rpm", type=float, help="initial engine speed in rpm (default 2000)")
     parser.add_argument("--pedal", type=float, help="accelerator pedal held during the launch, 0..1")
+    parser.add_argument("--sensors", choices=("ideal", "production"), default="ideal",
+                        help="what the TCU reads: the true values (ideal, default) or production sensors")
+    parser.add_argument("--state-source", choices=STATE_SOURCES, default="measured",
+                        help="the controller reads the sensors (measured, default) or the estimator's estimate")
     parser.add_argument("--params-file", type=Path, action="append", default=[],
                         help="ROS parameter file (repeatable; later files win), as passed to the nodes")
     parser.add_argument("--strict", action="store_true",
@@ -283,7 +345,12 @@ def build_inputs(args: argparse.Namespace) -> dict[str, Any]:
     settings = ControllerParams.from_mapping(_known(ControllerParams, controller_values)).replace(
         strategy=args.controller)
     extra = _known(PiParams, controller_values) if args.controller == "pi" else {}
-    return {"controller": args.controller, "plant": plant, "design": design, "reference": reference,
+    plant_node = load_configuration(args.params_file, "plant")
+    sensors = SensorParams.from_mapping({**_known(SensorParams, plant_node), "sensor_model": args.sensors})
+    estimator_values = _known(EstimatorParams, load_configuration(args.params_file, "estimator"))
+    estimator = EstimatorParams.from_mapping(estimator_values)
+    return {"sensors": sensors, "state_source": args.state_source, "estimator": estimator,
+            "controller": args.controller, "plant": plant, "design": design, "reference": reference,
             "controller_params": settings, "duration": args.duration, "options": extra, "pedal": args.pedal}
 
 
@@ -326,7 +393,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(json.dumps(metrics))
     else:
         print(f"sim: controller {args.controller}, plant {args.plant}, mu {inputs['plant'].clutch_mu:g}, "
-              f"{args.duration:g} s in {wall * 1e3:.0f} ms")
+              f"sensors {args.sensors}, state {args.state_source}, {args.duration:g} s in {wall * 1e3:.0f} ms")
         print(format_metrics_table({args.controller: metrics}))
     if args.csv:
         trace.to_pandas().to_csv(args.csv)

@@ -18,7 +18,8 @@ from numpy.typing import ArrayLike, NDArray
 if TYPE_CHECKING:  # pandas is only needed by to_pandas()
     import pandas
 
-__all__ = ["RunTrace", "TraceError", "DEFAULT_LOCK_BAND", "STATE_NAMES", "INPUT_NAMES", "OUTPUT_NAMES"]
+__all__ = ["RunTrace", "TraceError", "DEFAULT_LOCK_BAND", "STATE_NAMES", "INPUT_NAMES", "OUTPUT_NAMES",
+           "ESTIMATE_NAMES"]
 
 DEFAULT_LOCK_BAND = 0.5
 """Slip speed (rad/s) below which a sample counts as stuck when the plant mode was not recorded."""
@@ -33,10 +34,15 @@ OUTPUT_NAMES = ("shaft_torque", "clutch_torque", "vehicle_speed", "vehicle_accel
 """Columns of :meth:`RunTrace.outputs`: T_s, transmitted T_c (Nm), v (m/s), a (m/s^2)."""
 
 _FLOAT_REQUIRED = ("engine_speed", "clutch_speed", "wheel_speed", "engine_torque", "clutch_torque", "shaft_torque")
+ESTIMATE_NAMES = ("estimated_engine_speed", "estimated_clutch_speed", "estimated_wheel_speed",
+                  "estimated_shaft_torque", "estimated_engine_torque")
+"""Columns of the state estimate (``/driveline/estimate``), in the order of :data:`STATE_NAMES`."""
+
 _FLOAT_OPTIONAL = ("clutch_demand", "engine_request", "reference", "reference_d1", "reference_d2", "reference_d3",
-                   "engine_launch_speed", "pedal", "vehicle_speed", "vehicle_accel", "compute_time_us")
+                   "engine_launch_speed", "pedal", "vehicle_speed", "vehicle_accel", "compute_time_us",
+                   *ESTIMATE_NAMES, "estimated_clutch_mu")
 _INT_OPTIONAL = ("controller_mode", "controller_region")
-_BOOL_OPTIONAL = ("infeasible", "fallback", "stalled", "slack_active")
+_BOOL_OPTIONAL = ("infeasible", "fallback", "stalled", "slack_active", "sensor_fault")
 
 
 class TraceError(ValueError):
@@ -78,6 +84,14 @@ class RunTrace:
         Controller compute time per step; NaN where unknown.
     infeasible, fallback, stalled, slack_active : bool array, optional
         Flags per sample; False where unknown.
+    estimated_engine_speed, estimated_clutch_speed, estimated_wheel_speed : array, rad/s, optional
+        The state estimate for the sample (``/driveline/estimate``); NaN where none.
+    estimated_shaft_torque, estimated_engine_torque : array, Nm, optional
+        The estimated T_s and T_e; NaN where none.
+    estimated_clutch_mu : array, optional
+        The estimated friction coefficient; NaN where none.
+    sensor_fault : bool array, optional
+        A sensor fault is latched by the estimator at this sample; False where unknown.
     strategy : object array of str, optional
         Active strategy per sample; "" where unknown.
     metadata : dict
@@ -111,6 +125,13 @@ class RunTrace:
     fallback: NDArray[np.bool_] | None = None
     stalled: NDArray[np.bool_] | None = None
     slack_active: NDArray[np.bool_] | None = None
+    estimated_engine_speed: NDArray[np.float64] | None = None
+    estimated_clutch_speed: NDArray[np.float64] | None = None
+    estimated_wheel_speed: NDArray[np.float64] | None = None
+    estimated_shaft_torque: NDArray[np.float64] | None = None
+    estimated_engine_torque: NDArray[np.float64] | None = None
+    estimated_clutch_mu: NDArray[np.float64] | None = None
+    sensor_fault: NDArray[np.bool_] | None = None
     strategy: NDArray[np.object_] | None = None
     metadata: dict[str, Any] = dataclasses.field(default_factory=dict)
     lock_band: float = DEFAULT_LOCK_BAND

@@ -387,6 +387,29 @@ class DrivelineEstimator:
             H[4, WE], H[4, WC] = 1.0, -1.0
         return H, h0, R
 
+    def measurement(self, estimate: Estimate, sensed: Measurement) -> Measurement:
+        """The state a controller reads from ``estimate``, as a :class:`~clutch_ros.core.signals.Measurement`.
+
+        The speeds and the engine and shaft torques are the estimate's. The
+        transmitted clutch torque is modelled: slipping, the sign of the
+        estimated slip times mu / mu_nominal times the actuator's torque at
+        nominal mu read in ``sensed`` (the filter's own replay of the actuator
+        where that reading is NaN); stuck, the torque the stuck clutch carries
+        at the estimate, within the clutch's capacity.
+        """
+        z = estimate.state
+        capacity = sensed.clutch_torque if math.isfinite(sensed.clutch_torque) else self.capacity
+        capacity = max(float(capacity), 0.0) * max(float(z[TH]), 0.0)
+        if estimate.mode == SLIP:
+            clutch = self._slip_sign(z) * capacity
+        else:
+            limit = self.static_ratio * capacity
+            clutch = min(max(self._stuck_torque(z), -limit), limit)
+        return Measurement(stamp_ns=estimate.stamp_ns, engine_speed=estimate.engine_speed,
+                           clutch_speed=estimate.clutch_speed, wheel_speed=estimate.wheel_speed,
+                           engine_torque=estimate.engine_torque, clutch_torque=float(clutch),
+                           shaft_torque=estimate.shaft_torque)
+
     # ------------------------------------------------------------------ the step
     def step(self, y: Measurement, command: Command | None = None) -> Estimate:
         """Take the measurement of the current sample and the command applied since the last one.
