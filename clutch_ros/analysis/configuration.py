@@ -23,9 +23,11 @@ from clutch_ros.control.pi import PiParams
 from clutch_ros.control.reference import ReferenceParams
 from clutch_ros.control.supervisor import ControllerParams
 from clutch_ros.core.params import DrivelineParams, ParameterError, ParamsBase, PlantNodeParams, read_params_document
+from clutch_ros.plant.sensors import SensorParams
 
 __all__ = [
-    "DESIGN_MODEL_FIELDS", "REFERENCE_MODEL_FIELDS", "NODE_PARAMETERS", "ParameterGroup", "UnknownParameter",
+    "DESIGN_MODEL_FIELDS", "REFERENCE_MODEL_FIELDS", "SENSOR_FIELDS", "NODE_PARAMETERS", "ParameterGroup",
+    "UnknownParameter",
     "all_parameter_names", "check_duration", "check_params_files", "nearest_name", "node_parameter_names",
     "unknown_parameters",
 ]
@@ -82,11 +84,16 @@ class ParameterGroup:
         return self.read_only or field.name in self.read_only_fields or bool(field.metadata.get("read_only"))
 
 
+SENSOR_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(SensorParams) if f.name != "sample_time")
+"""Sensor parameters the plant and the estimator declare: all but the sample time, which is the plant's."""
+
 NODE_PARAMETERS: dict[str, tuple[ParameterGroup, ...]] = {
     "plant": (
         ParameterGroup("physics", DrivelineParams, note="live changes take effect at the next ~/reset"),
         ParameterGroup("node", PlantNodeParams,
                        read_only_fields=("wait_for_subscribers", "start_timeout", "thread_priority")),
+        ParameterGroup("sensors (/driveline/sensors)", SensorParams, fields=SENSOR_FIELDS,
+                       note="live changes take effect at the next ~/reset; the sample time is the plant's"),
     ),
     "controller": (
         ParameterGroup("nominal design model", DrivelineParams, fields=DESIGN_MODEL_FIELDS, read_only=True,

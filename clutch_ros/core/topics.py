@@ -47,6 +47,16 @@ TOPICS: tuple[Topic, ...] = (
     Topic("/controller/status", "diagnostic_msgs/msg/DiagnosticArray", "controller",
           "each command: strategy, mode, region, compute time (us), infeasible/fallback flags, strategy switches"),
     Topic("/driver/pedal", "std_msgs/msg/Float64", "driver", "accelerator pedal position, 0..1"),
+    Topic("/driveline/sensors", "sensor_msgs/msg/JointState", "plant",
+          "100 Hz, what the TCU reads (plant parameter sensor_model): the layout of /driveline/joint_states, "
+          "effort of 'engine' the ECU's torque estimate, of 'clutch' the actuator's torque at nominal mu; "
+          "NaN where no value arrived (shaft torque and angles always NaN under production)"),
+    Topic("/driveline/estimate", "sensor_msgs/msg/JointState", "estimator",
+          "the estimator's state for a sample, stamped with that sample: the layout of /driveline/joint_states, "
+          "effort of 'clutch' the modelled transmitted T_c, angles NaN"),
+    Topic("/estimator/status", "diagnostic_msgs/msg/DiagnosticArray", "estimator",
+          "each estimate: mode, mu and its std, standard deviations of the states, NIS, diverged, faults and "
+          "their detection times"),
 )
 
 

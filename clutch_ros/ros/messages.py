@@ -67,6 +67,40 @@ def joint_state(sample: object, stamp: int) -> JointState:
     return msg
 
 
+def values_msg(y: Measurement, stamp: int, writer: str = "") -> JointState:
+    """``/driveline/sensors`` or ``/driveline/estimate`` from a measurement: the layout of
+    ``/driveline/joint_states`` with the angles NaN (docs/interface.md); NaN stays NaN."""
+    msg = JointState()
+    msg.header.stamp = time_msg(stamp)
+    msg.header.frame_id = writer
+    msg.name = list(JOINTS)
+    msg.position = [math.nan] * 3
+    msg.velocity = [y.engine_speed, y.clutch_speed, y.wheel_speed]
+    msg.effort = [y.engine_torque, y.clutch_torque, y.shaft_torque]
+    return msg
+
+
+def sensor_measurement(msg: JointState) -> tuple[Measurement | None, str]:
+    """Measurement from ``/driveline/sensors``: NaN is a value the TCU does not have this sample."""
+    try:
+        index = {name: k for k, name in enumerate(msg.name)}
+        e, c, w = (index[j] for j in JOINTS)
+        y = Measurement(stamp_ns=stamp_ns(msg.header.stamp),
+                        engine_speed=float(msg.velocity[e]), clutch_speed=float(msg.velocity[c]),
+                        wheel_speed=float(msg.velocity[w]), engine_torque=float(msg.effort[e]),
+                        clutch_torque=float(msg.effort[c]), shaft_torque=float(msg.effort[w]))
+    except (KeyError, IndexError) as exc:
+        return None, f"malformed sensor values ({exc!r})"
+    speeds = (y.engine_speed, y.clutch_speed, y.wheel_speed)
+    torques = (y.engine_torque, y.clutch_torque, y.shaft_torque)
+    if any(math.isinf(v) for v in (*speeds, *torques)):
+        return None, "infinite sensor value"
+    if (max((abs(v) for v in speeds if math.isfinite(v)), default=0.0) > SPEED_LIMIT
+            or max((abs(v) for v in torques if math.isfinite(v)), default=0.0) > TORQUE_LIMIT):
+        return None, f"implausible sensor values (speeds {speeds}, torques {torques})"
+    return y, ""
+
+
 def measurement(msg: JointState) -> tuple[Measurement | None, str]:
     """Measurement from ``/driveline/joint_states``, joints looked up by name."""
     try:

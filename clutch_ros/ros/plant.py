@@ -19,6 +19,7 @@ from clutch_ros.analysis.sim import StepDisturbance
 from clutch_ros.control.failsafe import FOREIGN_WRITER, CommandGuard
 from clutch_ros.core.params import LOCKSTEP_COMMAND_TIMEOUT, DrivelineParams, PlantNodeParams
 from clutch_ros.plant.driveline import Driveline, open_loop_profile
+from clutch_ros.plant.sensors import SensorModel, SensorParams
 from clutch_ros.ros import messages
 from clutch_ros.ros.ros_params import ParameterSet, check_parameter_names
 from clutch_ros.ros.runner import Waiter, lower_priority, raise_priority, released_on_failure, run_node
@@ -55,14 +56,16 @@ class PlantNode(Node):
     @released_on_failure
     def __init__(self, **node_options: Any) -> None:
         super().__init__("plant", allow_undeclared_parameters=True, **node_options)
-        physics, settings = NODE_PARAMETERS["plant"]
+        physics, settings, sensors = NODE_PARAMETERS["plant"]
         self.physics = ParameterSet(self, DrivelineParams, group=physics, on_change=self._physics_changed)
         self.settings = ParameterSet(self, PlantNodeParams, group=settings, on_change=self._settings_changed)
+        self.sensor_params = ParameterSet(self, SensorParams, group=sensors, on_change=self._physics_changed)
         check_parameter_names(self)
         self.dt_ns = round(self.physics.values.sample_time * 1e9)
         self.guard = CommandGuard(command_timeout_ns(self.settings.values))
         qos = messages.LOCKSTEP_QOS if self.settings.values.mode == "lockstep" else messages.DATA_QOS
         self.pub_state = self.create_publisher(JointState, "/driveline/joint_states", qos)
+        self.pub_sensors = self.create_publisher(JointState, "/driveline/sensors", qos)
         self.pub_clock = self.create_publisher(Clock, "/clock", qos)
         # No controller reads the vehicle topics: they keep the deep history in both modes,
         # so a recorder that falls behind under load still gets every sample.
@@ -84,9 +87,17 @@ class PlantNode(Node):
         self.round_trip_us = float("nan")
         self.published_wall_ns = 0
         self.plant = Driveline(self.physics.values)
+        self.sensors = self.make_sensors()
+        self.measured_stamp = -1
         self.sample = self.plant.reset()
         self.disturbance = make_disturbance(self.settings.values)
         self.publish_launch()
+
+    def make_sensors(self) -> SensorModel:
+        """The sensor model of the parameters in force (the plant's sample time), reset."""
+        physics = self.physics.values
+        params = self.sensor_params.values.replace(sample_time=physics.sample_time)
+        return SensorModel(params, physics)
 
     @property
     def stamp_ns(self) -> int:
@@ -144,6 +155,7 @@ class PlantNode(Node):
     def _on_reset(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         self.offset_ns = self.stamp_ns + self.dt_ns
         self.plant = Driveline(self.physics.values)
+        self.sensors = self.make_sensors()
         self.sample = self.plant.reset()
         self.guard.reset()
         self.command_writer.release()
@@ -155,7 +167,7 @@ class PlantNode(Node):
         response.success, response.message = True, f"launch {self.launch} started"
         return response
 
-    def _physics_changed(self, values: DrivelineParams, changed: set[str]) -> None:
+    def _physics_changed(self, values: DrivelineParams | SensorParams, changed: set[str]) -> None:
         self.get_logger().info(f"{', '.join(sorted(changed))} changed; takes effect at the next ~/reset")
 
     def _settings_changed(self, values: PlantNodeParams, changed: set[str]) -> None:
@@ -165,7 +177,8 @@ class PlantNode(Node):
     def publish_launch(self) -> None:
         """Announce the launch that starts at the current sample (latched for late subscribers)."""
         self.pub_launch.publish(messages.status_msg(self.stamp_ns, "plant", {
-            "launch": self.launch, "plant_model": self.physics.values.plant_model, "mode": self.settings.values.mode}))
+            "launch": self.launch, "plant_model": self.physics.values.plant_model, "mode": self.settings.values.mode,
+            "sensor_model": self.sensors.params.sensor_model}))
 
     # -- one sample ------------------------------------------------------------------
     def publish(self) -> None:
@@ -174,6 +187,11 @@ class PlantNode(Node):
         # The state goes first: it is what the controller waits for.
         self.published_wall_ns = time.time_ns()
         self.pub_state.publish(messages.joint_state(s, stamp))
+        # What the TCU reads goes next: the estimator waits for it (measured once per sample, in order).
+        if self.measured_stamp != stamp:
+            self.measured = self.sensors.measure(s)
+            self.measured_stamp = stamp
+        self.pub_sensors.publish(messages.values_msg(self.measured, stamp))
         self.pub_clock.publish(Clock(clock=header_stamp))
         twist = TwistStamped()
         twist.header.stamp, twist.header.frame_id = header_stamp, "base_link"
@@ -216,7 +234,7 @@ class PlantNode(Node):
     @property
     def sample_publishers(self) -> tuple[Any, ...]:
         """The publishers of every sample (the latched launch topic is not one)."""
-        return (self.pub_state, self.pub_clock, self.pub_twist, self.pub_accel, self.pub_status)
+        return (self.pub_state, self.pub_sensors, self.pub_clock, self.pub_twist, self.pub_accel, self.pub_status)
 
     def finished(self) -> bool:
         duration = self.settings.values.duration

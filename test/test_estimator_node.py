@@ -1,0 +1,64 @@
+"""Production sensing through the nodes: the plant's /driveline/sensors, the estimator node and the launcher."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from sensor_msgs.msg import JointState
+
+from clutch_ros.core.signals import Command
+from clutch_ros.ros import messages
+
+pytestmark = pytest.mark.ros
+
+
+class SensorListener:
+    """Answers each joint state with a fixed clutch ramp and keeps the states and the sensor values."""
+
+    def __init__(self, peer) -> None:  # type: ignore[no-untyped-def]
+        self.states: dict[int, JointState] = {}
+        self.sensors: dict[int, JointState] = {}
+        self.pub = peer.node.create_publisher(JointState, "/clutch/command", messages.DATA_QOS)
+        peer.node.create_subscription(JointState, "/driveline/joint_states", self._on_state, messages.DATA_QOS)
+        peer.node.create_subscription(JointState, "/driveline/sensors", self._on_sensors, messages.DATA_QOS)
+
+    def _on_state(self, msg: JointState) -> None:
+        stamp = messages.stamp_ns(msg.header.stamp)
+        self.states[stamp] = msg
+        command = Command(clutch_torque=min(60.0, 100.0 * stamp * 1e-9), engine_torque=30.0)
+        self.pub.publish(messages.command_msg(command, stamp))
+
+    def _on_sensors(self, msg: JointState) -> None:
+        self.sensors[messages.stamp_ns(msg.header.stamp)] = msg
+
+
+def test_the_plant_publishes_what_a_tcu_reads(nodes, ros_peer) -> None:
+    listener = SensorListener(ros_peer)
+    plant = nodes.start("plant", "--ros-args", "-p", "mode:=lockstep", "-p", "duration:=0.5", "-p",
+                        "command_timeout:=2.0", "-p", "sensor_model:=production", "-p", "clutch_mu:=0.3")
+    assert ros_peer.spin_until(lambda: not plant.alive(), timeout=60.0), plant.output()
+    assert ros_peer.spin_until(lambda: len(listener.sensors) >= 51, timeout=10.0), plant.output()
+    assert plant.wait(5) == 0, plant.output()
+    assert sorted(listener.sensors) == sorted(listener.states) and len(listener.states) == 51
+    stamps = sorted(listener.states)
+    for k, stamp in enumerate(stamps):
+        sensed = listener.sensors[stamp]
+        assert list(sensed.name) == ["engine", "clutch", "wheel"]
+        assert all(math.isnan(v) for v in sensed.position)
+        y, reason = messages.sensor_measurement(sensed)
+        assert y is not None, reason
+        assert math.isnan(y.shaft_torque)  # not measured in production
+        true = listener.states[stamp]
+        if k >= 2:  # the engine speed is one CAN cycle late: compare with the state of the sample before
+            before = listener.states[stamps[k - 1]]
+            assert abs(y.engine_speed - before.velocity[0]) < 3.0
+            assert abs(y.clutch_speed - true.velocity[1]) < 3.0 or math.isnan(y.clutch_speed)
+    # the first sample has no speed yet (no edge seen), and no torque estimate (one sample late)
+    first, _ = messages.sensor_measurement(listener.sensors[stamps[0]])
+    assert first is not None and math.isnan(first.engine_speed) and math.isnan(first.engine_torque)
+    # the sensors are noisy: not the true values
+    engine = np.array([listener.sensors[s].velocity[0] for s in stamps[2:]])
+    truth = np.array([listener.states[s].velocity[0] for s in stamps[1:-1]])
+    assert np.abs(engine - truth).max() > 0.05
