@@ -4,7 +4,7 @@ from pathlib import Path
 from setuptools import find_packages, setup
 
 package_name = "clutch_ros"
-node_executables = ["plant", "controller", "reference", "recorder"]
+node_executables = ["plant", "controller", "reference", "recorder", "estimator"]
 # colcon --symlink-install runs a symlink of this file from the build directory, where README.md is absent.
 here = Path(__file__).resolve().parent
 

@@ -18,6 +18,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "controller": ("clutch_ros.ros.controller:main", "launch controller node (strategy parameter)"),
     "reference": ("clutch_ros.ros.reference:main", "drive-shaft torque reference node"),
     "recorder": ("clutch_ros.ros.recorder:main", "MCAP recorder node"),
+    "estimator": ("clutch_ros.ros.estimator:main", "state estimator node: /driveline/sensors to /driveline/estimate"),
     "launch": ("clutch_ros.ros.launcher:main", "start plant, reference, controller and recorder; report the launch"),
     "sim": ("clutch_ros.analysis.sim:main", "one headless launch on the core, no ROS"),
     "sweep": ("clutch_ros.analysis.sweep:main", "a headless parameter study"),

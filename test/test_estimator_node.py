@@ -2,13 +2,21 @@
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 from sensor_msgs.msg import JointState
 
+from clutch_ros.analysis.analyze import read_trace
+from clutch_ros.analysis.sim import simulate
+from clutch_ros.bag import BagReader
+from clutch_ros.core.params import DrivelineParams
 from clutch_ros.core.signals import Command
+from clutch_ros.core.trace import ESTIMATE_NAMES
+from clutch_ros.plant.sensors import SensorParams
 from clutch_ros.ros import messages
 
 pytestmark = pytest.mark.ros
@@ -62,3 +70,36 @@ def test_the_plant_publishes_what_a_tcu_reads(nodes, ros_peer) -> None:
     engine = np.array([listener.sensors[s].velocity[0] for s in stamps[2:]])
     truth = np.array([listener.states[s].velocity[0] for s in stamps[1:-1]])
     assert np.abs(engine - truth).max() > 0.05
+
+
+def launch(nodes, tmp_path: Path, name: str, *args: str, timeout: float = 240.0):  # type: ignore[no-untyped-def]
+    """Run ``clutch_ros launch`` in lock-step and return its metrics, the trace of its bag and the bag's topics."""
+    bag = tmp_path / name
+    proc = nodes.start("launch", "--bag", str(bag), "--json", "--no-plot", *args, name=f"launch-{name}")
+    code = proc.wait(timeout)
+    out = proc.output()
+    assert code == 0, out
+    metrics = json.loads(out.strip().splitlines()[-1])
+    return metrics, read_trace(bag), BagReader(bag).topics()
+
+
+FIELDS = ("engine_speed", "clutch_speed", "wheel_speed", "shaft_torque", "clutch_demand", "engine_request",
+          *ESTIMATE_NAMES)
+
+
+def test_a_launch_on_production_sensors_reads_the_estimate_and_equals_the_headless_run(nodes, tmp_path) -> None:
+    metrics, trace, topics = launch(nodes, tmp_path, "production", "--controller", "pwlq", "--mu", "0.3",
+                                    "--duration", "2.0", "--sensors", "production", "--state-source", "estimated")
+    for name in ("/driveline/sensors", "/driveline/estimate", "/estimator/status"):
+        assert topics[name].message_count >= 201, name
+    assert metrics["lockup_time_s"] is not None and metrics["lockup_time_s"] < 1.6, metrics
+    assert metrics["min_engine_rpm"] > 700.0 and not metrics["stalled"], metrics
+    headless = simulate(controller="pwlq", plant=DrivelineParams(clutch_mu=0.3), duration=2.0,
+                        sensors=SensorParams(sensor_model="production"), state_source="estimated")
+    assert len(trace.time) == len(headless.time) == 201
+    for field in FIELDS:
+        np.testing.assert_allclose(getattr(trace, field), getattr(headless, field), rtol=0, atol=1e-9, err_msg=field)
+    after = trace.locked
+    rms = float(np.sqrt(np.mean((trace.estimated_shaft_torque[after] - trace.shaft_torque[after]) ** 2)))
+    assert rms < 0.05 * float(trace.reference[-1])
+    assert not trace.sensor_fault.any()

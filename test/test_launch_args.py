@@ -18,8 +18,10 @@ from clutch_ros.ros.launch_args import (
     LOCKSTEP_COMMAND_TIMEOUT,
     LaunchSettings,
     node_arguments,
+    node_parameters,
     plant_readiness_command,
     readiness_command,
+    ready_topics,
     write_override_files,
 )
 
@@ -31,7 +33,7 @@ def test_the_shared_code_does_not_import_launch():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
     assert set(LAUNCH_ARGUMENTS) == {"controller", "duration", "bag", "mu", "engine_rpm", "plant", "mode",
-                                     "params_file"}
+                                     "params_file", "sensors", "state_source"}
     assert set(LAUNCH_ARGUMENTS["controller"].choices) == set(strategy_names()) | {"open_loop"}
 
 
@@ -45,6 +47,9 @@ def test_the_shared_code_does_not_import_launch():
     ({"engine_rpm": "nan"}, "engine_rpm", "must be finite"),
     ({"params_file": "/no/such.yaml"}, "params_file", "'/no/such.yaml' is not a file"),
     ({"controler": "pi"}, "controler", "is not a launch argument"),
+    ({"sensors": "exact"}, "sensors", "'exact' is not one of ideal, production"),
+    ({"sensors": "production"}, "state_source", "needs state_source estimated"),
+    ({"controller": "open_loop", "state_source": "estimated"}, "state_source", "open_loop has none"),
 ])
 def test_a_bad_argument_is_refused_naming_it(values, name, text):
     with pytest.raises(ParameterError) as info:
@@ -58,6 +63,17 @@ def test_texts_become_settings_and_empty_ones_take_the_defaults():
     assert settings == LaunchSettings(controller="pi", duration=2.0, mu=0.3)
     assert LaunchSettings.from_strings({}) == LaunchSettings()
     assert LaunchSettings.from_strings({"controller": "open_loop"}).nodes() == ("recorder", "reference", "plant")
+
+
+def test_the_estimated_state_starts_the_estimator_and_sets_the_sensors_on_plant_and_estimator(tmp_path):
+    settings = LaunchSettings.from_strings({"sensors": "production", "state_source": "estimated"})
+    assert settings.nodes() == ("recorder", "reference", "estimator", "controller", "plant")
+    assert LaunchSettings().nodes() == ("recorder", "reference", "controller", "plant")
+    parameters = node_parameters(settings, tmp_path / "bag", "0")
+    assert parameters["plant"]["sensor_model"] == parameters["estimator"]["sensor_model"] == "production"
+    assert parameters["controller"]["state_source"] == "estimated"
+    assert {"/driveline/estimate", "/estimator/status"} <= set(ready_topics(settings))
+    assert "/driveline/estimate" not in ready_topics(LaunchSettings())
 
 
 def _plant_file(tmp_path: Path) -> Path:

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-NODES = ("plant", "controller", "reference", "recorder")
+NODES = ("plant", "controller", "reference", "recorder", "estimator")
 
 # Stands in for the console script: writes its process id and arguments, one a line.
 FAKE_CLI = """#!/bin/sh
@@ -50,7 +50,7 @@ def test_one_wrapper_source_serves_all_four_nodes_and_setup_installs_them() -> N
     assert len(sources) == 1, sources
     assert os.access(sources.pop(), os.X_OK)
     setup = (ROOT / "setup.py").read_text()
-    assert 'node_executables = ["plant", "controller", "reference", "recorder"]' in setup
+    assert 'node_executables = ["plant", "controller", "reference", "recorder", "estimator"]' in setup
     assert '("lib/" + package_name, ["scripts/" + name for name in node_executables])' in setup
 
 

@@ -23,11 +23,12 @@ from clutch_ros.control.pi import PiParams
 from clutch_ros.control.reference import ReferenceParams
 from clutch_ros.control.supervisor import ControllerParams
 from clutch_ros.core.params import DrivelineParams, ParameterError, ParamsBase, PlantNodeParams, read_params_document
+from clutch_ros.estimation.hybrid import EstimatorParams
 from clutch_ros.plant.sensors import SensorParams
 
 __all__ = [
-    "DESIGN_MODEL_FIELDS", "REFERENCE_MODEL_FIELDS", "SENSOR_FIELDS", "NODE_PARAMETERS", "ParameterGroup",
-    "UnknownParameter",
+    "DESIGN_MODEL_FIELDS", "REFERENCE_MODEL_FIELDS", "SENSOR_FIELDS", "PLANT_SENSOR_FIELDS", "NODE_PARAMETERS",
+    "ParameterGroup", "UnknownParameter",
     "all_parameter_names", "check_duration", "check_params_files", "nearest_name", "node_parameter_names",
     "unknown_parameters",
 ]
@@ -84,15 +85,18 @@ class ParameterGroup:
         return self.read_only or field.name in self.read_only_fields or bool(field.metadata.get("read_only"))
 
 
-SENSOR_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(SensorParams) if f.name != "sample_time")
-"""Sensor parameters the plant and the estimator declare: all but the sample time, which is the plant's."""
+PLANT_SENSOR_FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(SensorParams)
+                                             if f.name != "sample_time")
+"""Sensor parameters the plant declares: all but the sample time, which is the plant's."""
+SENSOR_FIELDS: tuple[str, ...] = tuple(f for f in PLANT_SENSOR_FIELDS if not f.startswith("fault_"))
+"""Sensor parameters the estimator declares: the plant's without the injected fault, which it is not told of."""
 
 NODE_PARAMETERS: dict[str, tuple[ParameterGroup, ...]] = {
     "plant": (
         ParameterGroup("physics", DrivelineParams, note="live changes take effect at the next ~/reset"),
         ParameterGroup("node", PlantNodeParams,
                        read_only_fields=("wait_for_subscribers", "start_timeout", "thread_priority")),
-        ParameterGroup("sensors (/driveline/sensors)", SensorParams, fields=SENSOR_FIELDS,
+        ParameterGroup("sensors (/driveline/sensors)", SensorParams, fields=PLANT_SENSOR_FIELDS,
                        note="live changes take effect at the next ~/reset; the sample time is the plant's"),
     ),
     "controller": (
@@ -109,6 +113,13 @@ NODE_PARAMETERS: dict[str, tuple[ParameterGroup, ...]] = {
     ),
     "recorder": (
         ParameterGroup("recording", RecorderParams),
+    ),
+    "estimator": (
+        ParameterGroup("nominal design model", DrivelineParams, fields=DESIGN_MODEL_FIELDS, read_only=True,
+                       note="read-only: the driveline the controller knows"),
+        ParameterGroup("sensors", SensorParams, fields=SENSOR_FIELDS, read_only=True,
+                       note="read-only: the plant's sensor parameters (the launcher passes the same)"),
+        ParameterGroup("filter", EstimatorParams, read_only=True, note="read-only: read at start"),
     ),
 }
 """Node name -> the parameter groups the node declares (the recorder adds the string arrays

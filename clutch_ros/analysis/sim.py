@@ -193,7 +193,7 @@ def simulate(*, controller: str, plant: DrivelineParams, reference: ReferencePar
     else:
         law = make_controller(controller, design, constructor_options)
     supervisor = Supervisor(law, design, controller_params)
-    sensing = sensors.sensor_model != "ideal" or bool(faults)
+    sensing = sensors.sensor_model != "ideal" or bool(faults) or bool(sensors.injected())
     sensor_model = SensorModel(sensors, plant, faults=tuple(faults)) if sensing else None
     filt = DrivelineEstimator(estimator, design, sensors) if state_source == "estimated" else None
     estimates: list[tuple[float, ...]] = []
@@ -212,6 +212,8 @@ def simulate(*, controller: str, plant: DrivelineParams, reference: ReferencePar
         if filt is not None:
             estimate = filt.step(sensed, sent)
             read = filt.measurement(estimate, sensed)
+            if estimate.health.faults:
+                supervisor.sensor_fault()
             estimates.append((read.engine_speed, read.clutch_speed, read.wheel_speed, read.shaft_torque,
                               read.engine_torque, estimate.clutch_mu, float(bool(estimate.health.faults))))
         ref = generator.sample(stamp, pedal=pedal)

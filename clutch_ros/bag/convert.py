@@ -41,7 +41,7 @@ if TYPE_CHECKING:
     from rosbags.typesys.store import Typestore
 
 __all__ = [
-    "STATE_TOPIC", "COMMAND_TOPIC", "REFERENCE_TOPIC", "ANALYSIS_TOPICS",
+    "STATE_TOPIC", "COMMAND_TOPIC", "REFERENCE_TOPIC", "ESTIMATE_TOPIC", "ESTIMATOR_STATUS_TOPIC", "ANALYSIS_TOPICS",
     "MissingTopicError", "encoder", "load_trace", "write_trace", "trace_messages", "status_values",
     "stamp_of", "recover_bag", "stamped_types", "cdr_stamp_ns",
 ]
@@ -49,6 +49,8 @@ __all__ = [
 STATE_TOPIC = "/driveline/joint_states"
 COMMAND_TOPIC = "/clutch/command"
 REFERENCE_TOPIC = "/driveline/reference"
+ESTIMATE_TOPIC = "/driveline/estimate"
+ESTIMATOR_STATUS_TOPIC = "/estimator/status"
 ANALYSIS_TOPICS = (STATE_TOPIC, COMMAND_TOPIC, REFERENCE_TOPIC)
 """Topics without which a launch cannot be evaluated."""
 
@@ -335,8 +337,10 @@ def load_trace(source: str | Path | BagReader, *, require: Sequence[str] = (STAT
     accel: dict[int, float] = {}
     plant: Any = {}
     controller: Any = {}
+    estimate: dict[int, list[float]] = {}
+    estimator: dict[int, dict[str, str]] = {}
     wanted = [STATE_TOPIC, COMMAND_TOPIC, REFERENCE_TOPIC, "/vehicle/twist", "/vehicle/accel",
-              "/driveline/status", "/controller/status"]
+              "/driveline/status", "/controller/status", ESTIMATE_TOPIC, ESTIMATOR_STATUS_TOPIC]
     for name, ns, content in _contents(reader, wanted):
         if name == STATE_TOPIC:
             names, _, velocity, effort, _ = content
@@ -347,6 +351,13 @@ def load_trace(source: str | Path | BagReader, *, require: Sequence[str] = (STAT
         elif name == REFERENCE_TOPIC:
             references_by_writer.setdefault(ns, []).append(
                 (content[4], _named(content[0], content[1], REFERENCE_FIELDS)))
+        elif name == ESTIMATE_TOPIC:
+            names, _, velocity, effort, _ = content
+            estimate[ns] = _named(names, velocity, JOINTS) + [_named(names, effort, JOINTS)[k] for k in (2, 0)]
+        elif name == ESTIMATOR_STATUS_TOPIC:
+            values = next((v for status, v in content if status == "estimator"), None)
+            if values is not None:
+                estimator[ns] = values
         elif name == "/vehicle/twist":
             twist[ns] = content
         elif name == "/vehicle/accel":
@@ -395,6 +406,9 @@ def load_trace(source: str | Path | BagReader, *, require: Sequence[str] = (STAT
         if found is not None:
             metadata[key] = found
     band = lock_band if lock_band is not None else _lock_band(metadata)
+    estimated = np.array([estimate.get(int(s), [math.nan] * 5) for s in stamps], dtype=float).reshape(n, 5)
+    if estimator:
+        metadata["fault_times"] = _fault_times(estimator)
     return RunTrace(
         time=stamps * 1e-9,
         engine_speed=columns[:, 0], clutch_speed=columns[:, 1], wheel_speed=columns[:, 2],
@@ -411,7 +425,19 @@ def load_trace(source: str | Path | BagReader, *, require: Sequence[str] = (STAT
         fallback=exact(controller, lambda v: _flag(v.get("fallback")), False, bool),
         slack_active=exact(controller, lambda v: _flag(v.get("slack_active")), False, bool),
         strategy=exact(controller, lambda v: v.get("strategy", ""), "", object),
+        estimated_engine_speed=estimated[:, 0], estimated_clutch_speed=estimated[:, 1],
+        estimated_wheel_speed=estimated[:, 2], estimated_shaft_torque=estimated[:, 3],
+        estimated_engine_torque=estimated[:, 4],
+        estimated_clutch_mu=exact(estimator, lambda v: _number(v.get("clutch_mu")), math.nan, float),
+        sensor_fault=exact(estimator, lambda v: bool(v.get("faults")), False, bool),
         metadata=metadata, lock_band=band)
+
+
+def _fault_times(statuses: Mapping[int, Mapping[str, str]]) -> dict[str, float]:
+    """Channel -> detection time (s) of the faults the last estimator status reports."""
+    last = statuses[max(statuses)].get("fault_times", "")
+    pairs = [item.split(":", 1) for item in last.split(",") if ":" in item]
+    return {channel: _number(t) for channel, t in pairs}
 
 
 _WRITTEN_BY_ONE = (COMMAND_TOPIC, REFERENCE_TOPIC)

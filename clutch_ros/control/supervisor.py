@@ -47,6 +47,9 @@ class ControllerParams(ParamsBase):
                                 "normal scheduler); ignored by headless runs", lo=0, hi=99)
     pwlq_gains_file: str = spec("", "PWLQ gains file from 'clutch_ros synthesize-pwlq'; empty for the packaged one")
     empc_file: str = spec("", "explicit MPC partition from 'clutch_ros build-empc'; empty for the packaged one")
+    state_source: str = spec("measured", "what the controller reads: /driveline/joint_states (measured) or the "
+                             "estimator's /driveline/estimate (estimated); switchable at run time",
+                             choices=("measured", "estimated"))
     mpc_horizon: int = spec(EmpcConfig().horizon, "prediction horizon N of the online MPC (strategy mpc); the "
                             "default is the horizon of config/empc.yaml", unit="samples", lo=1,
                             hi=EMPC_HORIZON_MAX, read_only=True)
@@ -75,6 +78,14 @@ class Supervisor:
     torque. The guard acts on the measured transmitted torque, so it holds when
     the lining grips more than the controller's nominal friction assumes (the
     feedforward then over-delivers). On a nominal launch it stays idle.
+
+    Sensor faults. Once :meth:`sensor_fault` has been called (the estimator has
+    latched a frozen or dropped speed or a biased engine-torque estimate), a
+    launch that has not locked up is abandoned: from the last applied command
+    the clutch demand falls to zero at the actuator's rate limit
+    ``clutch_rate_max`` and the engine request is zero, which leaves the
+    engine to its idle governor. A clutch already locked keeps its clamp and
+    the controller's engine request. The fault stays latched until :meth:`reset`.
     """
 
     def __init__(self, controller: Controller, plant: DrivelineParams, params: ControllerParams | None = None) -> None:
@@ -93,6 +104,8 @@ class Supervisor:
         self.guarding = False
         self.guard_samples = 0
         self.last_command: Command | None = None
+        self.faulted = False
+        self.opening = False
         self._last_y: Measurement | None = None
         self._last_ref: ReferenceSample | None = None
 
@@ -103,8 +116,21 @@ class Supervisor:
         self.controller = controller
         self._blending = self.last_command is not None
 
+    def sensor_fault(self) -> None:
+        """A sensor has failed: open the clutch at its rate limit unless it has locked up (latched)."""
+        if not self.faulted:
+            self.faulted = True
+            self.opening = not self.locked
+
     def step(self, y: Measurement, ref: ReferenceSample) -> ControlOutput:
         out = self.controller.step(y, ref)
+        if self.opening:
+            previous = self.last_command.clutch_torque if self.last_command is not None else 0.0
+            clutch = max(0.0, previous - self.plant.clutch_rate_max * self.dt)
+            command = Command(clutch_torque=clutch, engine_torque=0.0)
+            self.last_command = command
+            self._last_y, self._last_ref = y, ref
+            return dataclasses.replace(out, command=command, fallback=True)
         clutch, engine = out.command.clutch_torque, out.command.engine_torque
         p = self.params
 

@@ -127,6 +127,19 @@ class SensorParams(ParamsBase):
     clutch_torque_delay: int = spec(0, "samples the actuator's torque is late: read by the TCU itself; assumption",
                                     lo=0, hi=20)
 
+    fault_channel: str = spec("", "channel to fail (a SensorFault injected from fault_start on); empty for none",
+                              choices=("", *CHANNELS))
+    fault_kind: str = spec("dropped", "how fault_channel fails: frozen (repeats its last value), dropped (NaN) or "
+                           "offset (fault_offset added)", choices=FAULT_KINDS)
+    fault_start: float = spec(0.5, "time of the launch at which fault_channel fails", unit="s", lo=0.0, hi=1e4)
+    fault_offset: float = spec(20.0, "what an offset fault adds, in the channel's unit", lo=-1e4, hi=1e4)
+
+    def injected(self) -> tuple[SensorFault, ...]:
+        """The fault the ``fault_*`` parameters ask for, if any."""
+        if not self.fault_channel:
+            return ()
+        return (SensorFault(self.fault_channel, self.fault_kind, self.fault_start, self.fault_offset),)
+
     def delay(self, channel: str) -> int:
         """The delay (samples) of ``channel``, one of :data:`CHANNELS`; 0 under ``ideal``."""
         if channel not in CHANNELS:
@@ -246,7 +259,7 @@ class SensorModel:
                  faults: tuple[SensorFault, ...] | list[SensorFault] = ()) -> None:
         self.params = params
         self.plant = plant
-        self.faults = tuple(faults)
+        self.faults = tuple(faults) + params.injected()
         self._nominal = plant.clutch_mu_nominal / plant.clutch_mu
         self.reset()
 

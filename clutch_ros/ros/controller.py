@@ -23,6 +23,7 @@ from clutch_ros.control.supervisor import ControllerParams, Supervisor, controll
 from clutch_ros.core.params import DrivelineParams, ParameterError
 from clutch_ros.core.signals import Measurement, ReferenceSample
 from clutch_ros.ros import messages
+from clutch_ros.ros.estimator import status_faults
 from clutch_ros.ros.ros_params import ParameterSet, check_parameter_names
 from clutch_ros.ros.runner import StartupError, released_on_failure, run_node
 from clutch_ros.ros.writers import BoundWriter
@@ -83,6 +84,13 @@ class ControllerNode(Node):
         self.pub_command = self.create_publisher(JointState, "/clutch/command", messages.DATA_QOS)
         self.pub_status = self.create_publisher(messages.DiagnosticArray, "/controller/status", messages.DATA_QOS)
         self.create_subscription(JointState, "/driveline/joint_states", self._on_state, messages.DATA_QOS)
+        # With state_source estimated the state is the estimator's, and sample k is answered only
+        # once its estimate and the estimator's status (its faults) for k have both arrived.
+        self.estimate_stamps = StampFilter(sample_ns)
+        self.faults: OrderedDict[int, dict[str, str]] = OrderedDict()
+        self.create_subscription(JointState, "/driveline/estimate", self._on_estimate, messages.DATA_QOS)
+        self.create_subscription(messages.DiagnosticArray, "/estimator/status", self._on_estimator_status,
+                                 messages.DATA_QOS)
         self.create_subscription(JointState, "/driveline/reference", self._on_reference, messages.DATA_QOS)
         self.writer = messages.writer_id(self)
         # The controller follows one reference: the writer of the first valid reference.
@@ -130,6 +138,11 @@ class ControllerNode(Node):
 
     def _changed(self, values: ControllerParams, changed: set[str]) -> None:
         self.supervisor.params = values
+        if "state_source" in changed:
+            # what is pending came from the other source
+            self.pending.clear()
+            self.get_logger().info(f"state source {values.state_source!r} from t = "
+                                   f"{max(self.answered_ns, 0) * 1e-9:.2f} s")
         if self._request is None:
             return
         _, requested, before = self._request
@@ -213,20 +226,44 @@ class ControllerNode(Node):
         self.references[ref.stamp_ns] = ref
         while len(self.references) > MAX_PENDING:
             self.references.popitem(last=False)
-        if ref.stamp_ns in self.pending:
+        if ref.stamp_ns in self.pending and (not self.estimated or ref.stamp_ns in self.faults):
             self._answer(self.pending.pop(ref.stamp_ns), ref)
 
+    @property
+    def estimated(self) -> bool:
+        return self.settings.values.state_source == "estimated"
+
     def _on_state(self, msg: JointState) -> None:
+        if self.estimated:
+            return
+        self._take_state(msg, self.state_stamps)
+
+    def _on_estimate(self, msg: JointState) -> None:
+        if self.estimated:
+            self._take_state(msg, self.estimate_stamps)
+
+    def _on_estimator_status(self, msg: messages.DiagnosticArray) -> None:
+        faults = status_faults(msg)
+        if faults is None:
+            return
+        stamp = messages.stamp_ns(msg.header.stamp)
+        self.faults[stamp] = faults
+        while len(self.faults) > MAX_PENDING:
+            self.faults.popitem(last=False)
+        if self.estimated and stamp in self.pending and stamp in self.references:
+            self._answer(self.pending.pop(stamp), self.references[stamp])
+
+    def _take_state(self, msg: JointState, stamps: StampFilter) -> None:
         y, reason = messages.measurement(msg)
         if y is not None:
-            reason = self.state_stamps.check(y.stamp_ns, time.monotonic_ns(), allow_equal=True)
+            reason = stamps.check(y.stamp_ns, time.monotonic_ns(), allow_equal=True)
         if reason:
             self._reject(reason)
             return
         if y.stamp_ns <= self.answered_ns:
             return  # a sample offered again, or out of order: each stamp is answered once
         ref = self.references.get(y.stamp_ns)
-        if ref is None:
+        if ref is None or (self.estimated and y.stamp_ns not in self.faults):
             self.pending[y.stamp_ns] = y
             while len(self.pending) > MAX_PENDING:
                 self.pending.popitem(last=False)
@@ -242,6 +279,12 @@ class ControllerNode(Node):
             return
         self._take_switch()
         self.last_input = (y, ref)
+        if self.estimated and self.faults.get(y.stamp_ns) and not self.supervisor.faulted:
+            self.supervisor.sensor_fault()
+            self.get_logger().error(f"sensor fault at t = {y.stamp_ns * 1e-9:.2f} s "
+                                    f"({', '.join(f'{c} {k}' for c, k in self.faults[y.stamp_ns].items())}): "
+                                    + ("the clutch opens at its rate limit" if self.supervisor.opening
+                                       else "the clutch is locked and stays so"))
         start = time.perf_counter_ns()
         out = self.supervisor.step(y, ref)
         compute_us = (time.perf_counter_ns() - start) * 1e-3
@@ -249,11 +292,14 @@ class ControllerNode(Node):
         self.answered_ns = y.stamp_ns
         for stamp in [s for s in self.pending if s <= y.stamp_ns]:
             del self.pending[stamp]
+        for stamp in [s for s in self.faults if s < y.stamp_ns]:
+            del self.faults[stamp]
         self.pub_status.publish(messages.status_msg(y.stamp_ns, "controller", {
             "strategy": self.strategy, "pending_strategy": self.loader.pending, "mode": out.mode, "region": out.region,
             "compute_time_us": compute_us,
             "infeasible": out.infeasible, "fallback": out.fallback, "slack_active": out.slack_active,
-            "locked": self.supervisor.locked,
+            "locked": self.supervisor.locked, "state_source": self.settings.values.state_source,
+            "sensor_fault": self.supervisor.faulted,
             "blending": self.supervisor.blending, "stall_guard": self.supervisor.guarding, "switches": self.switches,
             "rejected_inputs": self.rejected, "command_writer": self.writer,
             "reference_writer": self.reference_writer.writer or "",

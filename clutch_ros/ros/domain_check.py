@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 from clutch_ros.core.topics import TOPICS
 
-LAUNCH_NODES = ("plant", "controller", "reference", "recorder")
+LAUNCH_NODES = ("plant", "controller", "reference", "recorder", "estimator")
 """Node names a launch starts: another node of one of these names on the domain would be taken for one of them."""
 
 PROBE_NAME = "clutch_ros_domain_check"

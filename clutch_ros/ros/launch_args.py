@@ -43,7 +43,7 @@ __all__ = ["LAUNCH_ARGUMENTS", "LOCKSTEP_COMMAND_TIMEOUT", "LaunchArgument", "La
            "plant_readiness_command", "readiness_command", "ready_topics", "remove_empty_bag",
            "settings_from_namespace", "write_override_files"]
 
-NODE_ORDER = ("recorder", "reference", "controller", "plant")
+NODE_ORDER = ("recorder", "reference", "estimator", "controller", "plant")
 """Start order; the stop order is the reverse, with the plant ending by itself."""
 
 
@@ -76,6 +76,10 @@ LAUNCH_ARGUMENTS: dict[str, LaunchArgument] = {a.name: a for a in (
     LaunchArgument("plant", "reduced", "plant model", ("reduced", "extended")),
     LaunchArgument("mode", "lockstep", "plant clocking", ("lockstep", "realtime")),
     LaunchArgument("params_file", "", "ROS parameter file passed to every node; the launch arguments win over it"),
+    LaunchArgument("sensors", "ideal", "what the TCU reads: the true values or production sensors",
+                   ("ideal", "production")),
+    LaunchArgument("state_source", "measured", "the controller reads the sensors (measured) or the estimator's "
+                   "estimate (estimated, starts the estimator node)", ("measured", "estimated")),
 )}
 """The arguments of ``clutch.launch.py``; ``clutch_ros launch`` has the same ones as options."""
 
@@ -114,13 +118,20 @@ class LaunchSettings:
     plant: str = "reduced"
     mode: str = "lockstep"
     params_files: tuple[str, ...] = ()
+    sensors: str = "ideal"
+    state_source: str = "measured"
 
     def __post_init__(self) -> None:
-        for name in ("controller", "plant", "mode"):
+        for name in ("controller", "plant", "mode", "sensors", "state_source"):
             value, choices = getattr(self, name), LAUNCH_ARGUMENTS[name].choices
             if value not in choices:
                 raise LaunchArgumentError(name, f"{value!r} is not one of {', '.join(choices)}")
         check_duration(self.duration)
+        if self.sensors == "production" and self.state_source == "measured" and not self.open_loop:
+            raise LaunchArgumentError("state_source", "production sensors give NaN where a sensor has no value and "
+                                      "no shaft torque; the controller needs state_source estimated with them")
+        if self.open_loop and self.state_source == "estimated":
+            raise LaunchArgumentError("state_source", "estimated needs a controller; open_loop has none")
         for name in ("mu", "engine_rpm"):
             value = getattr(self, name)
             if value is not None and not (math.isfinite(value) and value > 0.0):
@@ -141,21 +152,23 @@ class LaunchSettings:
         return cls(controller=text["controller"], duration=duration, bag=text["bag"],
                    mu=_number("mu", text["mu"]), engine_rpm=_number("engine_rpm", text["engine_rpm"]),
                    plant=text["plant"], mode=text["mode"],
-                   params_files=(text["params_file"],) if text["params_file"] else ())
+                   params_files=(text["params_file"],) if text["params_file"] else (),
+                   sensors=text["sensors"], state_source=text["state_source"])
 
     @property
     def open_loop(self) -> bool:
         return self.controller == "open_loop"
 
     def nodes(self) -> tuple[str, ...]:
-        """The nodes of this launch, in start order (no controller when open loop)."""
-        return tuple(n for n in NODE_ORDER if not (self.open_loop and n == "controller"))
+        """The nodes of this launch, in start order (no controller when open loop, an estimator when estimated)."""
+        return tuple(n for n in NODE_ORDER if not (self.open_loop and n == "controller")
+                     and not (n == "estimator" and self.state_source != "estimated"))
 
     def run_config(self, version: str) -> dict[str, Any]:
         """The run configuration the recorder writes into the bag."""
         return {"controller": self.controller, "duration": self.duration, "mu": self.mu, "plant": self.plant,
                 "mode": self.mode, "engine_rpm": self.engine_rpm, "params_files": list(self.params_files),
-                "version": version}
+                "sensors": self.sensors, "state_source": self.state_source, "version": version}
 
     def replace(self, **changes: Any) -> LaunchSettings:
         return dataclasses.replace(self, **changes)
@@ -163,15 +176,17 @@ class LaunchSettings:
 
 def ready_topics(settings: LaunchSettings) -> list[str]:
     """The topics whose publishers must be up before the plant starts (the controller's, unless open loop)."""
-    return [t.name for t in TOPICS if t.publisher in ("controller", "reference")
-            and not (settings.open_loop and t.publisher == "controller")]
+    return [t.name for t in TOPICS if t.publisher in ("controller", "reference", "estimator")
+            and not (settings.open_loop and t.publisher == "controller")
+            and not (t.publisher == "estimator" and "estimator" not in settings.nodes())]
 
 
 def node_parameters(settings: LaunchSettings, bag: str | Path, version: str) -> dict[str, dict[str, Any]]:
     """The parameters the launch sets on each of its nodes; they override the user's parameter files."""
     plant: dict[str, Any] = {"mode": settings.mode, "duration": float(settings.duration),
                              "plant_model": settings.plant, "open_loop": settings.open_loop,
-                             "wait_for_subscribers": 1 if settings.open_loop else 2}
+                             "wait_for_subscribers": 1 if settings.open_loop else 2,
+                             "sensor_model": settings.sensors}
     if settings.mu is not None:
         plant["clutch_mu"] = float(settings.mu)
     if settings.engine_rpm is not None:
@@ -180,7 +195,8 @@ def node_parameters(settings: LaunchSettings, bag: str | Path, version: str) -> 
         "recorder": {"bag": str(bag), "run_config": json.dumps(settings.run_config(version)),
                      "ready_topics": ready_topics(settings)},
         "reference": {},
-        "controller": {"strategy": settings.controller},
+        "estimator": {"sensor_model": settings.sensors},
+        "controller": {"strategy": settings.controller, "state_source": settings.state_source},
         "plant": plant,
     }
     return {name: parameters[name] for name in settings.nodes()}
@@ -229,7 +245,8 @@ def settings_from_namespace(args: Any, files: Sequence[str | Path]) -> LaunchSet
     """The settings of ``clutch_ros launch``'s parsed options."""
     return LaunchSettings(controller=args.controller, duration=float(args.duration), bag=str(args.bag or ""),
                           mu=args.mu, engine_rpm=args.engine_rpm, plant=args.plant, mode=args.mode,
-                          params_files=tuple(str(p) for p in files))
+                          params_files=tuple(str(p) for p in files), sensors=args.sensors,
+                          state_source=args.state_source)
 
 
 def remove_empty_bag(bag: str | Path) -> bool:

@@ -52,6 +52,11 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--engine-rpm", type=float, help="initial engine speed in rpm (default 2000)")
     parser.add_argument("--plant", choices=("reduced", "extended"), default="reduced", help="plant model")
     parser.add_argument("--mode", choices=("lockstep", "realtime"), default="lockstep", help="plant clocking")
+    parser.add_argument("--sensors", choices=("ideal", "production"), default="ideal",
+                        help="what the TCU reads: the true values (ideal, default) or production sensors")
+    parser.add_argument("--state-source", choices=("measured", "estimated"), default="measured",
+                        help="the controller reads the sensors (measured, default) or the estimator's estimate "
+                             "(estimated: starts the estimator node)")
     parser.add_argument("--params-file", type=Path, action="append", default=[],
                         help="ROS parameter file passed to every node (repeatable)")
     parser.add_argument("--strict", action="store_true",
