@@ -10,12 +10,13 @@ import numpy as np
 import pytest
 from sensor_msgs.msg import JointState
 
-from clutch_ros.analysis.analyze import read_trace
+from clutch_ros.analysis.analyze import analyze_bag, read_trace
+from clutch_ros.analysis.sensing import PHASES
 from clutch_ros.analysis.sim import simulate
 from clutch_ros.bag import BagReader
 from clutch_ros.core.params import DrivelineParams
 from clutch_ros.core.signals import Command
-from clutch_ros.core.trace import ESTIMATE_NAMES
+from clutch_ros.core.trace import ESTIMATE_NAMES, STATE_NAMES
 from clutch_ros.plant.sensors import SensorParams
 from clutch_ros.ros import messages
 
@@ -99,7 +100,13 @@ def test_a_launch_on_production_sensors_reads_the_estimate_and_equals_the_headle
     assert len(trace.time) == len(headless.time) == 201
     for field in FIELDS:
         np.testing.assert_allclose(getattr(trace, field), getattr(headless, field), rtol=0, atol=1e-9, err_msg=field)
-    after = trace.locked
-    rms = float(np.sqrt(np.mean((trace.estimated_shaft_torque[after] - trace.shaft_torque[after]) ** 2)))
-    assert rms < 0.05 * float(trace.reference[-1])
     assert not trace.sensor_fault.any()
+    # clutch_ros analyze reports the estimation error per state, over the launch, in slip and after lock-up
+    _, analyzed = analyze_bag(tmp_path / "production")
+    for state in STATE_NAMES:
+        for phase in PHASES:
+            assert analyzed[f"estimation_rms_{state}_{phase}"] is not None, (state, phase)
+    assert analyzed["estimation_ts_rms_locked_rel"] < 0.05
+    after = trace.time >= metrics["lockup_time_s"]
+    rms = float(np.sqrt(np.mean((trace.estimated_shaft_torque[after] - trace.shaft_torque[after]) ** 2)))
+    assert analyzed["estimation_rms_shaft_torque_locked"] == pytest.approx(rms, rel=1e-12)

@@ -8,8 +8,10 @@ import numpy as np
 import pytest
 
 from clutch_ros.analysis.metrics import launch_metrics
+from clutch_ros.analysis.sensing import estimation_errors
 from clutch_ros.analysis.sim import main, simulate
 from clutch_ros.core.params import DrivelineParams
+from clutch_ros.core.trace import ESTIMATE_NAMES, STATE_NAMES
 from clutch_ros.plant.sensors import SensorParams
 
 PRODUCTION = SensorParams(sensor_model="production")
@@ -98,3 +100,24 @@ def test_command_line(capsys) -> None:
     assert "state_source 'estimated'" in capsys.readouterr().err
     assert main(["--engine-rpm", "2000", "--state-source", "estimated", "--duration", "0.5"]) == 0
     assert "state estimated" in capsys.readouterr().out
+
+
+def test_estimation_errors_per_state_and_phase(pwlq) -> None:
+    metrics = launch_metrics(pwlq)
+    errors = estimation_errors(pwlq, metrics["lockup_time_s"])
+    locked = pwlq.time >= metrics["lockup_time_s"]
+    for state, estimated in zip(STATE_NAMES, ESTIMATE_NAMES):
+        error = getattr(pwlq, estimated) - getattr(pwlq, state)
+        assert errors[f"estimation_rms_{state}_launch"] == pytest.approx(np.sqrt(np.mean(error ** 2)), rel=1e-12)
+        assert errors[f"estimation_rms_{state}_slip"] == pytest.approx(np.sqrt(np.mean(error[~locked] ** 2)),
+                                                                       rel=1e-12)
+        assert errors[f"estimation_rms_{state}_locked"] == pytest.approx(np.sqrt(np.mean(error[locked] ** 2)),
+                                                                         rel=1e-12)
+    assert errors["estimation_ts_rms_locked_rel"] == pytest.approx(
+        errors["estimation_rms_shaft_torque_locked"] / pwlq.reference[-1])
+    assert errors["estimation_ts_rms_locked_rel"] < 0.05  # the bound: 5 % of r in the nominal launch
+    # no lock-up: all in slip, nothing after it; no estimate: no errors
+    never = estimation_errors(pwlq, None)
+    assert never["estimation_rms_shaft_torque_locked"] is None
+    assert never["estimation_rms_shaft_torque_slip"] == never["estimation_rms_shaft_torque_launch"]
+    assert estimation_errors(simulate(controller="pi", plant=PLANT, duration=0.5), 0.2) == {}

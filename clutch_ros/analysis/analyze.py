@@ -1,8 +1,9 @@
 """``clutch_ros analyze BAG...``: launch metrics (docs/metrics.md) and figures from recorded bags.
 
 One bag prints a metrics table (or, with ``--json``, one JSON object); several
-bags print side by side (or a JSON list). ``--plot out.png`` writes the launch
-figure, and with several bags one figure per bag (``out_<bag>.png``) plus an
+bags print side by side (or a JSON list). A bag with ``/driveline/estimate``
+adds the estimation errors of :func:`~clutch_ros.analysis.sensing.estimation_errors`.
+``--plot out.png`` writes the launch figure, and with several bags one figure per bag (``out_<bag>.png``) plus an
 overlay comparison at ``out.png``. ``--csv`` writes the metrics, one row per
 bag; ``--samples-csv`` the aligned samples of each bag.
 
@@ -71,10 +72,14 @@ def analyze_bag(path: Path, *, allow_truncated: bool = False,
     from clutch_ros.analysis.metrics import MetricsError, launch_metrics
 
     trace = read_trace(path, allow_truncated=allow_truncated, lock_band=lock_band)
+    from clutch_ros.analysis.sensing import estimation_errors
+
     try:
         metrics = launch_metrics(trace)
     except MetricsError as exc:
         raise AnalysisError(f"{path}: cannot evaluate the launch: {exc}") from None
+    # with an estimate in the bag: the estimation error per state, over the launch, in slip and after lock-up
+    metrics.update(estimation_errors(trace, metrics["lockup_time_s"]))
     return trace, metrics
 
 

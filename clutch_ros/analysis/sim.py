@@ -375,6 +375,7 @@ def mpc_launch(strategy: str = "empc", *, clutch_mu: float = 0.2, engine_disturb
 def main(argv: Sequence[str] | None = None) -> int:
     """``clutch_ros sim``: one headless launch; metrics as a table or JSON, optional figure."""
     from clutch_ros.analysis.metrics import format_metrics_table, launch_metrics
+    from clutch_ros.analysis.sensing import estimation_errors
 
     args = _parser().parse_args(argv)
     try:
@@ -389,6 +390,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"clutch_ros sim: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 2
     metrics = launch_metrics(trace)
+    metrics.update(estimation_errors(trace, metrics["lockup_time_s"]))
     metrics["wall_time_s"] = wall
     metrics["real_time_factor"] = args.duration / wall if wall > 0 else None
     if args.json:
