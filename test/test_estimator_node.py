@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from sensor_msgs.msg import JointState
 
 from clutch_ros.analysis.analyze import analyze_bag, read_trace
@@ -110,3 +111,24 @@ def test_a_launch_on_production_sensors_reads_the_estimate_and_equals_the_headle
     after = trace.time >= metrics["lockup_time_s"]
     rms = float(np.sqrt(np.mean((trace.estimated_shaft_torque[after] - trace.shaft_torque[after]) ** 2)))
     assert analyzed["estimation_rms_shaft_torque_locked"] == pytest.approx(rms, rel=1e-12)
+
+
+def test_a_dropped_clutch_speed_through_the_nodes_is_detected_and_opens_the_clutch(nodes, tmp_path) -> None:
+    fault = {"fault_channel": "clutch_speed", "fault_kind": "dropped", "fault_start": 0.4}
+    params = tmp_path / "fault.yaml"
+    params.write_text(yaml.safe_dump({"plant": {"ros__parameters": fault}}))
+    metrics, trace, _ = launch(nodes, tmp_path, "fault", "--controller", "pwlq", "--mu", "0.3", "--duration", "1.5",
+                               "--sensors", "production", "--state-source", "estimated", "--params-file", str(params))
+    detected = trace.metadata["fault_times"]
+    assert list(detected) == ["clutch_speed"] and 0.4 <= detected["clutch_speed"] <= 0.5, detected
+    assert trace.metadata["detected_faults"] == {"clutch_speed": "dropped"}
+    first = int(np.argmax(trace.sensor_fault))
+    assert trace.sensor_fault[first:].all() and trace.fallback[first + 1:].all()
+    step = 780.0 * 0.01
+    drops = -np.diff(trace.clutch_demand[first:])
+    assert (drops >= -1e-9).all() and (drops <= step + 1e-9).all() and trace.clutch_demand[-1] == 0.0
+    assert metrics["lockup_time_s"] is None and not metrics["stalled"] and metrics["min_engine_rpm"] > 700.0
+    headless = simulate(controller="pwlq", plant=DrivelineParams(clutch_mu=0.3), duration=1.5,
+                        sensors=SensorParams(sensor_model="production", **fault), state_source="estimated")
+    for field in FIELDS:
+        np.testing.assert_allclose(getattr(trace, field), getattr(headless, field), rtol=0, atol=1e-9, err_msg=field)

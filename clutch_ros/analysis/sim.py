@@ -170,7 +170,7 @@ def simulate(*, controller: str, plant: DrivelineParams, reference: ReferencePar
         around the supervisor step, in us); with an estimator, its estimate
         (``estimated_*``) and whether it holds a sensor fault (``sensor_fault``).
         The metadata's ``fault_times`` maps each detected channel to its
-        detection time (s).
+        detection time (s), ``detected_faults`` to the kind of fault.
     """
     check_duration(duration)
     if state_source not in STATE_SOURCES:
@@ -254,6 +254,7 @@ def simulate(*, controller: str, plant: DrivelineParams, reference: ReferencePar
         "estimator": _values(filt.params) if filt is not None else None,
         "faults": [dataclasses.asdict(f) for f in faults],
         "fault_times": dict(filt.fault_times) if filt is not None else {},
+        "detected_faults": dict(filt.faults) if filt is not None else {},
     }
     return RunTrace.from_columns(columns, metadata=metadata, lock_band=controller_params.lock_band)
 

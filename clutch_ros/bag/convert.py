@@ -408,7 +408,7 @@ def load_trace(source: str | Path | BagReader, *, require: Sequence[str] = (STAT
     band = lock_band if lock_band is not None else _lock_band(metadata)
     estimated = np.array([estimate.get(int(s), [math.nan] * 5) for s in stamps], dtype=float).reshape(n, 5)
     if estimator:
-        metadata["fault_times"] = _fault_times(estimator)
+        metadata["fault_times"], metadata["detected_faults"] = _fault_times(estimator)
     return RunTrace(
         time=stamps * 1e-9,
         engine_speed=columns[:, 0], clutch_speed=columns[:, 1], wheel_speed=columns[:, 2],
@@ -433,11 +433,14 @@ def load_trace(source: str | Path | BagReader, *, require: Sequence[str] = (STAT
         metadata=metadata, lock_band=band)
 
 
-def _fault_times(statuses: Mapping[int, Mapping[str, str]]) -> dict[str, float]:
-    """Channel -> detection time (s) of the faults the last estimator status reports."""
-    last = statuses[max(statuses)].get("fault_times", "")
-    pairs = [item.split(":", 1) for item in last.split(",") if ":" in item]
-    return {channel: _number(t) for channel, t in pairs}
+def _fault_times(statuses: Mapping[int, Mapping[str, str]]) -> tuple[dict[str, float], dict[str, str]]:
+    """Channel -> detection time (s) and channel -> kind of the faults the last estimator status reports."""
+    last = statuses[max(statuses)]
+
+    def pairs(key: str) -> list[list[str]]:
+        return [item.split(":", 1) for item in last.get(key, "").split(",") if ":" in item]
+
+    return {c: _number(t) for c, t in pairs("fault_times")}, {c: kind for c, kind in pairs("faults")}
 
 
 _WRITTEN_BY_ONE = (COMMAND_TOPIC, REFERENCE_TOPIC)

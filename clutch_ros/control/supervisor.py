@@ -84,8 +84,10 @@ class Supervisor:
     launch that has not locked up is abandoned: from the last applied command
     the clutch demand falls to zero at the actuator's rate limit
     ``clutch_rate_max`` and the engine request is zero, which leaves the
-    engine to its idle governor. A clutch already locked keeps its clamp and
-    the controller's engine request. The fault stays latched until :meth:`reset`.
+    engine to its idle governor. A clutch already locked up is held closed: its
+    demand rises to full clamp at ``clamp_rate`` and stays there, whatever
+    slip the faulty state shows, and the engine request stays the controller's.
+    The fault stays latched until :meth:`reset`.
     """
 
     def __init__(self, controller: Controller, plant: DrivelineParams, params: ControllerParams | None = None) -> None:
@@ -106,6 +108,7 @@ class Supervisor:
         self.last_command: Command | None = None
         self.faulted = False
         self.opening = False
+        self.holding = False
         self._last_y: Measurement | None = None
         self._last_ref: ReferenceSample | None = None
 
@@ -121,6 +124,7 @@ class Supervisor:
         if not self.faulted:
             self.faulted = True
             self.opening = not self.locked
+            self.holding = self.locked
 
     def step(self, y: Measurement, ref: ReferenceSample) -> ControlOutput:
         out = self.controller.step(y, ref)
@@ -131,6 +135,15 @@ class Supervisor:
             self.last_command = command
             self._last_y, self._last_ref = y, ref
             return dataclasses.replace(out, command=command, fallback=True)
+        if self.holding:
+            previous = self.last_command.clutch_torque if self.last_command is not None else 0.0
+            clutch = min(self.plant.clutch_torque_max, previous + self.params.clamp_rate * self.dt)
+            engine = min(max(out.command.engine_torque, self.plant.engine_torque_min),
+                         self.plant.engine_torque_limit(y.engine_speed))
+            command = Command(clutch_torque=clutch, engine_torque=engine)
+            self.last_command = command
+            self._last_y, self._last_ref = y, ref
+            return dataclasses.replace(out, command=command)
         clutch, engine = out.command.clutch_torque, out.command.engine_torque
         p = self.params
 

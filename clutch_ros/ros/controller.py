@@ -284,7 +284,7 @@ class ControllerNode(Node):
             self.get_logger().error(f"sensor fault at t = {y.stamp_ns * 1e-9:.2f} s "
                                     f"({', '.join(f'{c} {k}' for c, k in self.faults[y.stamp_ns].items())}): "
                                     + ("the clutch opens at its rate limit" if self.supervisor.opening
-                                       else "the clutch is locked and stays so"))
+                                       else "the clutch is locked up and held closed"))
         start = time.perf_counter_ns()
         out = self.supervisor.step(y, ref)
         compute_us = (time.perf_counter_ns() - start) * 1e-3
