@@ -53,6 +53,12 @@ def messages(k: int) -> dict[str, object]:
     accel = AccelStamped()
     accel.header.stamp, accel.accel.linear.x = stamp(k), float(k)
 
+    def values() -> JointState:
+        msg = JointState(name=["engine", "clutch", "wheel"], velocity=[float(k), 2.0, float("nan")],
+                         effort=[10.0, 20.0, float("nan")], position=[float("nan")] * 3)
+        msg.header.stamp = stamp(k)
+        return msg
+
     def status(name: str, values: dict[str, str]) -> DiagnosticArray:
         msg = DiagnosticArray()
         msg.header.stamp = stamp(k)
@@ -71,6 +77,9 @@ def messages(k: int) -> dict[str, object]:
         "/controller/status": status("controller", {"strategy": "test", "mode": "0", "region": "-1",
                                                     "compute_time_us": "5.0", "index": str(k)}),
         "/driver/pedal": Float64(data=float(k)),
+        "/driveline/sensors": values(),
+        "/driveline/estimate": values(),
+        "/estimator/status": status("estimator", {"mode": "slip", "faults": "", "index": str(k)}),
     }
 
 

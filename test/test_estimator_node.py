@@ -4,11 +4,16 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
+from rcl_interfaces.srv import SetParameters
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from clutch_ros.analysis.analyze import analyze_bag, read_trace
@@ -132,3 +137,51 @@ def test_a_dropped_clutch_speed_through_the_nodes_is_detected_and_opens_the_clut
                         sensors=SensorParams(sensor_model="production", **fault), state_source="estimated")
     for field in FIELDS:
         np.testing.assert_allclose(getattr(trace, field), getattr(headless, field), rtol=0, atol=1e-9, err_msg=field)
+
+
+def test_state_source_switches_at_run_time_without_a_missed_sample(ros_peer, tmp_path, request) -> None:
+    """estimated -> measured at 0.3 s -> estimated at 0.6 s, in lock-step held to real time."""
+    bag = tmp_path / "switch"
+    (tmp_path / "pace.yaml").write_text("plant:\n  ros__parameters:\n    lockstep_speed_limit: 1.0\n")
+    cmd = [sys.executable, "-m", "clutch_ros", "launch", "--controller", "pwlq", "--mu", "0.3", "--duration", "1.5",
+           "--sensors", "production", "--state-source", "estimated", "--bag", str(bag), "--no-plot", "--json",
+           "--params-file", str(tmp_path / "pace.yaml")]
+    node = ros_peer.node
+    client = node.create_client(SetParameters, "/controller/set_parameters")
+    sim_ns = [-1]
+    node.create_subscription(Clock, "/clock", lambda m: sim_ns.__setitem__(0, messages.stamp_ns(m.clock)),
+                             messages.DATA_QOS)
+    with open(tmp_path / "launch.log", "wb") as log:
+        launch_proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    request.addfinalizer(lambda: launch_proc.poll() is None and launch_proc.kill())
+    pending = [(300_000_000, "measured"), (600_000_000, "estimated")]
+    answers = []
+    future = None
+    while launch_proc.poll() is None:
+        ros_peer.executor.spin_once(timeout_sec=0.005)
+        if future is None and pending and sim_ns[0] >= pending[0][0] and client.service_is_ready():
+            future = client.call_async(SetParameters.Request(
+                parameters=[Parameter("state_source", value=pending[0][1]).to_parameter_msg()]))
+        if future is not None and future.done():
+            answers.append((pending.pop(0)[1], future.result().results[0].successful))
+            future = None
+    out = (tmp_path / "launch.log").read_text()
+    assert launch_proc.returncode == 0, out
+    assert answers == [("measured", True), ("estimated", True)], (answers, out)
+    reader = BagReader(bag)
+    states, commands, sources, failsafe = set(), set(), [], "0"
+    for record, msg in reader.decoded():
+        stamp = messages.stamp_ns(msg.header.stamp) if hasattr(msg, "header") else None
+        if record.topic == "/driveline/joint_states":
+            states.add(stamp)
+        elif record.topic == "/clutch/command":
+            commands.add(stamp)
+        elif record.topic == "/controller/status":
+            sources.append({kv.key: kv.value for kv in msg.status[0].values}["state_source"])
+        elif record.topic == "/driveline/status":
+            failsafe = {kv.key: kv.value for kv in msg.status[0].values}["failsafe_events"]
+    assert states == commands and failsafe == "0", out
+    runs = [s for k, s in enumerate(sources) if k == 0 or sources[k - 1] != s]
+    assert runs == ["estimated", "measured", "estimated"], runs
+    metrics = json.loads(out.strip().splitlines()[-1])
+    assert metrics["lockup_time_s"] < 1.6 and metrics["min_engine_rpm"] > 700.0, metrics

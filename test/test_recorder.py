@@ -36,14 +36,14 @@ def index_of(topic: str, msg: object) -> int:
         return round((msg.clock.sec * 1_000_000_000 + msg.clock.nanosec) / 10_000_000)
     if topic == "/driver/pedal":
         return round(msg.data)
-    if topic in ("/driveline/status", "/driveline/launch", "/controller/status"):
+    if topic in ("/driveline/status", "/driveline/launch", "/controller/status", "/estimator/status"):
         return int({kv.key: kv.value for kv in msg.status[0].values}["index"])
     if topic == "/vehicle/twist":
         return round(msg.twist.linear.x)
     if topic == "/vehicle/accel":
         return round(msg.accel.linear.x)
     names = list(msg.name)
-    if topic == "/driveline/joint_states":
+    if topic in ("/driveline/joint_states", "/driveline/sensors", "/driveline/estimate"):
         return round(msg.velocity[names.index("engine")])
     if topic == "/clutch/command":
         return round(msg.effort[names.index("clutch")])

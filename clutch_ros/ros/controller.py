@@ -86,7 +86,9 @@ class ControllerNode(Node):
         self.create_subscription(JointState, "/driveline/joint_states", self._on_state, messages.DATA_QOS)
         # With state_source estimated the state is the estimator's, and sample k is answered only
         # once its estimate and the estimator's status (its faults) for k have both arrived.
-        self.estimate_stamps = StampFilter(sample_ns)
+        self.source_stamps = {"measured": self.state_stamps, "estimated": StampFilter(sample_ns)}
+        self.recent: dict[str, OrderedDict[int, Measurement]] = {"measured": OrderedDict(),
+                                                                  "estimated": OrderedDict()}
         self.faults: OrderedDict[int, dict[str, str]] = OrderedDict()
         self.create_subscription(JointState, "/driveline/estimate", self._on_estimate, messages.DATA_QOS)
         self.create_subscription(messages.DiagnosticArray, "/estimator/status", self._on_estimator_status,
@@ -139,10 +141,12 @@ class ControllerNode(Node):
     def _changed(self, values: ControllerParams, changed: set[str]) -> None:
         self.supervisor.params = values
         if "state_source" in changed:
-            # what is pending came from the other source
+            # what is pending came from the other source: offer what the new one has sent
             self.pending.clear()
             self.get_logger().info(f"state source {values.state_source!r} from t = "
                                    f"{max(self.answered_ns, 0) * 1e-9:.2f} s")
+            for y in list(self.recent[values.state_source].values()):
+                self._offer(y)
         if self._request is None:
             return
         _, requested, before = self._request
@@ -234,13 +238,10 @@ class ControllerNode(Node):
         return self.settings.values.state_source == "estimated"
 
     def _on_state(self, msg: JointState) -> None:
-        if self.estimated:
-            return
-        self._take_state(msg, self.state_stamps)
+        self._take_state(msg, "measured")
 
     def _on_estimate(self, msg: JointState) -> None:
-        if self.estimated:
-            self._take_state(msg, self.estimate_stamps)
+        self._take_state(msg, "estimated")
 
     def _on_estimator_status(self, msg: messages.DiagnosticArray) -> None:
         faults = status_faults(msg)
@@ -253,13 +254,29 @@ class ControllerNode(Node):
         if self.estimated and stamp in self.pending and stamp in self.references:
             self._answer(self.pending.pop(stamp), self.references[stamp])
 
-    def _take_state(self, msg: JointState, stamps: StampFilter) -> None:
+    def _take_state(self, msg: JointState, source: str) -> None:
+        """A state from ``source`` (measured: /driveline/joint_states, estimated: /driveline/estimate).
+
+        Both are kept for a few samples, so that a switch of ``state_source`` finds the
+        current sample's state from the new source if it came before the switch; only the
+        one in force is answered.
+        """
+        active = source == self.settings.values.state_source
         y, reason = messages.measurement(msg)
         if y is not None:
-            reason = stamps.check(y.stamp_ns, time.monotonic_ns(), allow_equal=True)
+            reason = self.source_stamps[source].check(y.stamp_ns, time.monotonic_ns(), allow_equal=True)
         if reason:
-            self._reject(reason)
+            if active:
+                self._reject(reason)
             return
+        recent = self.recent[source]
+        recent[y.stamp_ns] = y
+        while len(recent) > 4:
+            recent.popitem(last=False)
+        if active:
+            self._offer(y)
+
+    def _offer(self, y: Measurement) -> None:
         if y.stamp_ns <= self.answered_ns:
             return  # a sample offered again, or out of order: each stamp is answered once
         ref = self.references.get(y.stamp_ns)
