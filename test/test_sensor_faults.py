@@ -56,7 +56,9 @@ def test_the_supervisor_opens_the_clutch_at_its_rate_limit_and_the_engine_lives(
     open_at = int(np.argmax(demand == 0.0))
     assert demand[open_at:].max() == 0.0
     assert open_at <= int(np.ceil(trace.clutch_demand[first - 1] / step))
-    assert (trace.engine_request[first:] == 0.0).all()  # the engine is left to its idle governor
+    # while it opens, the engine is asked for the torque the clutch still takes; once open, left to its idle governor
+    assert (trace.engine_request[first:] >= 0.0).all()
+    assert (trace.engine_request[first + open_at + 20:] < 5.0).all()
     assert trace.fallback[first:].all()
     metrics = launch_metrics(trace)
     assert not metrics["stalled"] and metrics["lockup_time_s"] is None

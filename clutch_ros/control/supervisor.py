@@ -83,8 +83,10 @@ class Supervisor:
     latched a frozen or dropped speed or a biased engine-torque estimate), a
     launch that has not locked up is abandoned: from the last applied command
     the clutch demand falls to zero at the actuator's rate limit
-    ``clutch_rate_max`` and the engine request is zero, which leaves the
-    engine to its idle governor. A clutch already locked up is held closed: its
+    ``clutch_rate_max``, and the engine request is the torque the clutch still
+    transmits (the state's ``clutch_torque``, within the engine's limits), so
+    the opening does not drag the engine down; once the clutch is open that is
+    zero, which leaves the engine to its idle governor. A clutch already locked up is held closed: its
     demand rises to full clamp at ``clamp_rate`` and stays there, whatever
     slip the faulty state shows, and the engine request stays the controller's.
     The fault stays latched until :meth:`reset`.
@@ -131,7 +133,10 @@ class Supervisor:
         if self.opening:
             previous = self.last_command.clutch_torque if self.last_command is not None else 0.0
             clutch = max(0.0, previous - self.plant.clutch_rate_max * self.dt)
-            command = Command(clutch_torque=clutch, engine_torque=0.0)
+            # the engine is asked for the torque the clutch still takes, so that the opening does not drag it down
+            engine = min(max(abs(y.clutch_torque), self.plant.engine_torque_min),
+                         self.plant.engine_torque_limit(y.engine_speed))
+            command = Command(clutch_torque=clutch, engine_torque=engine)
             self.last_command = command
             self._last_y, self._last_ref = y, ref
             return dataclasses.replace(out, command=command, fallback=True)
