@@ -49,7 +49,9 @@ def test_the_shared_code_does_not_import_launch():
     ({"controler": "pi"}, "controler", "is not a launch argument"),
     ({"sensors": "exact"}, "sensors", "'exact' is not one of ideal, production"),
     ({"sensors": "production"}, "state_source", "needs state_source estimated"),
-    ({"controller": "open_loop", "state_source": "estimated"}, "state_source", "open_loop has none"),
+    ({"controller": "open_loop", "state_source": "estimated", "sensors": "production"}, "state_source",
+     "open_loop has none"),
+    ({"state_source": "estimated"}, "state_source", "estimated needs sensors production"),
 ])
 def test_a_bad_argument_is_refused_naming_it(values, name, text):
     with pytest.raises(ParameterError) as info:

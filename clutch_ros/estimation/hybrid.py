@@ -80,7 +80,6 @@ from typing import ClassVar
 import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import expm
-from scipy.stats import chi2
 
 from clutch_ros.core.params import DrivelineParams, ParamsBase, spec
 from clutch_ros.core.signals import Command, Measurement
@@ -275,7 +274,10 @@ class DrivelineEstimator:
         self.pitch = {c: 2.0 * math.pi / getattr(s, f"{_SENSOR[c]}_teeth") for c in SPEEDS}
         self.window = s.sample_time if production else 0.0
         self.min_speed = {c: getattr(s, f"{_SENSOR[c]}_speed_min") if production else 0.0 for c in SPEEDS}
-        # divergence bound on the windowed NIS sum, by the rows it covers
+        # divergence bound on the windowed NIS sum, by the rows it covers (scipy.stats is imported only here:
+        # the nodes that merely declare these parameters do not load it)
+        from scipy.stats import chi2
+
         self.nis_bound = chi2.ppf(q.nis_confidence, np.arange(1, 5 * q.nis_window + 1))
         self.reset()
 

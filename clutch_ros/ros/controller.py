@@ -23,7 +23,6 @@ from clutch_ros.control.supervisor import ControllerParams, Supervisor, controll
 from clutch_ros.core.params import DrivelineParams, ParameterError
 from clutch_ros.core.signals import Measurement, ReferenceSample
 from clutch_ros.ros import messages
-from clutch_ros.ros.estimator import status_faults
 from clutch_ros.ros.ros_params import ParameterSet, check_parameter_names
 from clutch_ros.ros.runner import StartupError, released_on_failure, run_node
 from clutch_ros.ros.writers import BoundWriter
@@ -244,7 +243,7 @@ class ControllerNode(Node):
         self._take_state(msg, "estimated")
 
     def _on_estimator_status(self, msg: messages.DiagnosticArray) -> None:
-        faults = status_faults(msg)
+        faults = messages.status_faults(msg)
         if faults is None:
             return
         stamp = messages.stamp_ns(msg.header.stamp)

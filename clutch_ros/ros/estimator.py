@@ -54,18 +54,6 @@ def status_values(estimate: Estimate, rejected: int) -> dict[str, object]:
     return values
 
 
-def status_faults(msg: messages.DiagnosticArray) -> dict[str, str] | None:
-    """The faults of an ``/estimator/status`` message (channel -> kind), ``None`` if it is not one."""
-    for status in msg.status:
-        if status.name != "estimator" or status.hardware_id != "clutch_ros":
-            continue
-        for kv in status.values:
-            if kv.key == "faults":
-                pairs = [item.split(":", 1) for item in kv.value.split(",") if item]
-                return {c: k for c, k in pairs}
-    return None
-
-
 class EstimatorNode(Node):
     """Estimates each sample of ``/driveline/sensors`` from it and the commands (see the module docstring)."""
 

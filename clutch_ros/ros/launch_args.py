@@ -130,6 +130,9 @@ class LaunchSettings:
         if self.sensors == "production" and self.state_source == "measured" and not self.open_loop:
             raise LaunchArgumentError("state_source", "production sensors give NaN where a sensor has no value and "
                                       "no shaft torque; the controller needs state_source estimated with them")
+        if self.sensors == "ideal" and self.state_source == "estimated":
+            raise LaunchArgumentError("state_source", "estimated needs sensors production: the plant publishes "
+                                      "/driveline/sensors, which the estimator reads, only for production sensors")
         if self.open_loop and self.state_source == "estimated":
             raise LaunchArgumentError("state_source", "estimated needs a controller; open_loop has none")
         for name in ("mu", "engine_rpm"):

@@ -193,3 +193,15 @@ def launch_counter(msg: DiagnosticArray) -> int | None:
             if kv.key == "launch" and kv.value.isdigit() and len(kv.value) < 10:
                 return int(kv.value)
     return None
+
+
+def status_faults(msg: DiagnosticArray) -> dict[str, str] | None:
+    """The faults of an ``/estimator/status`` message (channel -> kind), ``None`` if it is not one."""
+    for status in msg.status:
+        if status.name != "estimator" or status.hardware_id != "clutch_ros":
+            continue
+        for kv in status.values:
+            if kv.key == "faults":
+                pairs = [item.split(":", 1) for item in kv.value.split(",") if item]
+                return {c: k for c, k in pairs}
+    return None

@@ -188,10 +188,11 @@ class PlantNode(Node):
         self.published_wall_ns = time.time_ns()
         self.pub_state.publish(messages.joint_state(s, stamp))
         # What the TCU reads goes next: the estimator waits for it (measured once per sample, in order).
-        if self.measured_stamp != stamp:
-            self.measured = self.sensors.measure(s)
-            self.measured_stamp = stamp
-        self.pub_sensors.publish(messages.values_msg(self.measured, stamp))
+        if self.sensing:
+            if self.measured_stamp != stamp:
+                self.measured = self.sensors.measure(s)
+                self.measured_stamp = stamp
+            self.pub_sensors.publish(messages.values_msg(self.measured, stamp))
         self.pub_clock.publish(Clock(clock=header_stamp))
         twist = TwistStamped()
         twist.header.stamp, twist.header.frame_id = header_stamp, "base_link"
@@ -234,7 +235,14 @@ class PlantNode(Node):
     @property
     def sample_publishers(self) -> tuple[Any, ...]:
         """The publishers of every sample (the latched launch topic is not one)."""
-        return (self.pub_state, self.pub_sensors, self.pub_clock, self.pub_twist, self.pub_accel, self.pub_status)
+        sensors = (self.pub_sensors,) if self.sensing else ()
+        return (self.pub_state, *sensors, self.pub_clock, self.pub_twist, self.pub_accel, self.pub_status)
+
+    @property
+    def sensing(self) -> bool:
+        """Whether ``/driveline/sensors`` is published: production sensors, or an injected fault."""
+        params = self.sensors.params
+        return params.sensor_model == "production" or bool(self.sensors.faults)
 
     def finished(self) -> bool:
         duration = self.settings.values.duration
