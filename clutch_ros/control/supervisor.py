@@ -51,6 +51,9 @@ class ControllerParams(ParamsBase):
                                       "the topic; empty: the first writer; ignored by headless runs", read_only=True)
     pwlq_gains_file: str = spec("", "PWLQ gains file from 'clutch_ros synthesize-pwlq'; empty for the packaged one")
     empc_file: str = spec("", "explicit MPC partition from 'clutch_ros build-empc'; empty for the packaged one")
+    state_source: str = spec("measured", "what the controller reads: /driveline/joint_states (measured) or the "
+                             "estimator's /driveline/estimate (estimated); switchable at run time",
+                             choices=("measured", "estimated"))
     mpc_horizon: int = spec(EmpcConfig().horizon, "prediction horizon N of the online MPC (strategy mpc); the "
                             "default is the horizon of config/empc.yaml", unit="samples", lo=1,
                             hi=EMPC_HORIZON_MAX, read_only=True)
@@ -79,6 +82,18 @@ class Supervisor:
     torque. The guard acts on the measured transmitted torque, so it holds when
     the lining grips more than the controller's nominal friction assumes (the
     feedforward then over-delivers). On a nominal launch it stays idle.
+
+    Sensor faults. Once :meth:`sensor_fault` has been called (the estimator has
+    latched a frozen or dropped speed or a biased engine-torque estimate), a
+    launch that has not locked up is abandoned: from the last applied command
+    the clutch demand falls to zero at the actuator's rate limit
+    ``clutch_rate_max``, and the engine request is the torque the clutch still
+    transmits (the state's ``clutch_torque``, within the engine's limits), so
+    the opening does not drag the engine down; once the clutch is open that is
+    zero, which leaves the engine to its idle governor. A clutch already locked up is held closed: its
+    demand rises to full clamp at ``clamp_rate`` and stays there, whatever
+    slip the faulty state shows, and the engine request stays the controller's.
+    The fault stays latched until :meth:`reset`.
     """
 
     def __init__(self, controller: Controller, plant: DrivelineParams, params: ControllerParams | None = None) -> None:
@@ -97,6 +112,9 @@ class Supervisor:
         self.guarding = False
         self.guard_samples = 0
         self.last_command: Command | None = None
+        self.faulted = False
+        self.opening = False
+        self.holding = False
         self._last_y: Measurement | None = None
         self._last_ref: ReferenceSample | None = None
 
@@ -107,8 +125,34 @@ class Supervisor:
         self.controller = controller
         self._blending = self.last_command is not None
 
+    def sensor_fault(self) -> None:
+        """A sensor has failed: open the clutch at its rate limit unless it has locked up (latched)."""
+        if not self.faulted:
+            self.faulted = True
+            self.opening = not self.locked
+            self.holding = self.locked
+
     def step(self, y: Measurement, ref: ReferenceSample) -> ControlOutput:
         out = self.controller.step(y, ref)
+        if self.opening:
+            previous = self.last_command.clutch_torque if self.last_command is not None else 0.0
+            clutch = max(0.0, previous - self.plant.clutch_rate_max * self.dt)
+            # the engine is asked for the torque the clutch still takes, so that the opening does not drag it down
+            engine = min(max(abs(y.clutch_torque), self.plant.engine_torque_min),
+                         self.plant.engine_torque_limit(y.engine_speed))
+            command = Command(clutch_torque=clutch, engine_torque=engine)
+            self.last_command = command
+            self._last_y, self._last_ref = y, ref
+            return dataclasses.replace(out, command=command, fallback=True)
+        if self.holding:
+            previous = self.last_command.clutch_torque if self.last_command is not None else 0.0
+            clutch = min(self.plant.clutch_torque_max, previous + self.params.clamp_rate * self.dt)
+            engine = min(max(out.command.engine_torque, self.plant.engine_torque_min),
+                         self.plant.engine_torque_limit(y.engine_speed))
+            command = Command(clutch_torque=clutch, engine_torque=engine)
+            self.last_command = command
+            self._last_y, self._last_ref = y, ref
+            return dataclasses.replace(out, command=command)
         clutch, engine = out.command.clutch_torque, out.command.engine_torque
         p = self.params
 

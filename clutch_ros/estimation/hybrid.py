@@ -80,7 +80,6 @@ from typing import ClassVar
 import numpy as np
 from numpy.typing import NDArray
 from scipy.linalg import expm
-from scipy.stats import chi2
 
 from clutch_ros.core.params import DrivelineParams, ParamsBase, spec
 from clutch_ros.core.signals import Command, Measurement
@@ -275,7 +274,10 @@ class DrivelineEstimator:
         self.pitch = {c: 2.0 * math.pi / getattr(s, f"{_SENSOR[c]}_teeth") for c in SPEEDS}
         self.window = s.sample_time if production else 0.0
         self.min_speed = {c: getattr(s, f"{_SENSOR[c]}_speed_min") if production else 0.0 for c in SPEEDS}
-        # divergence bound on the windowed NIS sum, by the rows it covers
+        # divergence bound on the windowed NIS sum, by the rows it covers (scipy.stats is imported only here:
+        # the nodes that merely declare these parameters do not load it)
+        from scipy.stats import chi2
+
         self.nis_bound = chi2.ppf(q.nis_confidence, np.arange(1, 5 * q.nis_window + 1))
         self.reset()
 
@@ -386,6 +388,29 @@ class DrivelineEstimator:
         if mode == STICK:
             H[4, WE], H[4, WC] = 1.0, -1.0
         return H, h0, R
+
+    def measurement(self, estimate: Estimate, sensed: Measurement) -> Measurement:
+        """The state a controller reads from ``estimate``, as a :class:`~clutch_ros.core.signals.Measurement`.
+
+        The speeds and the engine and shaft torques are the estimate's. The
+        transmitted clutch torque is modelled: slipping, the sign of the
+        estimated slip times mu / mu_nominal times the actuator's torque at
+        nominal mu read in ``sensed`` (the filter's own replay of the actuator
+        where that reading is NaN); stuck, the torque the stuck clutch carries
+        at the estimate, within the clutch's capacity.
+        """
+        z = estimate.state
+        capacity = sensed.clutch_torque if math.isfinite(sensed.clutch_torque) else self.capacity
+        capacity = max(float(capacity), 0.0) * max(float(z[TH]), 0.0)
+        if estimate.mode == SLIP:
+            clutch = self._slip_sign(z) * capacity
+        else:
+            limit = self.static_ratio * capacity
+            clutch = min(max(self._stuck_torque(z), -limit), limit)
+        return Measurement(stamp_ns=estimate.stamp_ns, engine_speed=estimate.engine_speed,
+                           clutch_speed=estimate.clutch_speed, wheel_speed=estimate.wheel_speed,
+                           engine_torque=estimate.engine_torque, clutch_torque=float(clutch),
+                           shaft_torque=estimate.shaft_torque)
 
     # ------------------------------------------------------------------ the step
     def step(self, y: Measurement, command: Command | None = None) -> Estimate:
