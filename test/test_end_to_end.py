@@ -27,6 +27,30 @@ def launch(nodes, tmp_path: Path, name: str, *args: str, timeout: float = 240.0)
     return metrics, read_trace(bag)
 
 
+@pytest.fixture(scope="module")
+def shared_launch(tmp_path_factory):  # type: ignore[no-untyped-def]
+    """``shared_launch(name, *args)``: metrics and trace of a launch that several tests read, run once.
+
+    Only launches whose arguments are the same are shared; each test asserts its own property of them.
+    """
+    from conftest import NodeProcesses
+
+    registry = NodeProcesses(tmp_path_factory.mktemp("shared"))
+    done: dict[tuple[str, ...], tuple[dict, object]] = {}
+
+    def run(name: str, *args: str):  # type: ignore[no-untyped-def]
+        if args not in done:
+            done[args] = launch(registry, registry.log_dir, name, *args)
+        return done[args]
+
+    yield run
+    registry.stop_all()
+
+
+NOMINAL_PWLQ = ("--controller", "pwlq", "--duration", "3.0")
+NOMINAL_EMPC = ("--controller", "empc", "--duration", "3.0")
+
+
 def params_file(tmp_path: Path, node: str, values: dict[str, object]) -> Path:
     path = tmp_path / f"{node}.yaml"
     path.write_text(yaml.safe_dump({node: {"ros__parameters": values}}))
@@ -38,26 +62,31 @@ FIELDS = ("engine_speed", "clutch_speed", "wheel_speed", "engine_torque", "clutc
 
 
 @pytest.mark.parametrize("controller", ["pi", "pwlq", "pwlq_integral", "empc"])
-def test_lockstep_ros_run_equals_the_headless_run(controller, nodes, tmp_path):
-    _, ros = launch(nodes, tmp_path, controller, "--controller", controller, "--duration", "2.0")
-    headless = simulate(controller=controller, plant=DrivelineParams(), duration=2.0)
-    assert len(ros.time) == len(headless.time) == 201
+def test_lockstep_ros_run_equals_the_headless_run(controller, nodes, tmp_path, shared_launch):
+    if controller in ("pwlq", "empc"):  # the 3 s launch the acceptance tests below read as well
+        _, ros = shared_launch(controller, "--controller", controller, "--duration", "3.0")
+        duration = 3.0
+    else:
+        _, ros = launch(nodes, tmp_path, controller, "--controller", controller, "--duration", "2.0")
+        duration = 2.0
+    headless = simulate(controller=controller, plant=DrivelineParams(), duration=duration)
+    assert len(ros.time) == len(headless.time) == round(duration * 100) + 1
     np.testing.assert_array_equal(ros.time, headless.time)
     for field in FIELDS:
         np.testing.assert_allclose(getattr(ros, field), getattr(headless, field), rtol=0, atol=1e-9, err_msg=field)
 
 
-def test_pwlq_acceptance_nominal(nodes, tmp_path):
+def test_pwlq_acceptance_nominal(shared_launch):
     """From 2000 rpm with the default reference on the reduced plant, mu 0.2."""
-    m, _ = launch(nodes, tmp_path, "nominal", "--controller", "pwlq", "--duration", "3.0")
+    m, _ = shared_launch("pwlq", *NOMINAL_PWLQ)
     assert m["lockup_time_s"] is not None and 0.4 <= m["lockup_time_s"] <= 1.5, m
     assert not m["stalled"] and m["min_engine_rpm"] > 700.0, m
     assert m["ts_tracking_rms_rel"] <= 0.05, m
     assert m["infeasible_steps"] == 0 and m["fallback_steps"] == 0
 
 
-def test_pwlq_locks_earlier_at_mu_04(nodes, tmp_path):
-    nominal, _ = launch(nodes, tmp_path, "mu02", "--controller", "pwlq", "--duration", "3.0")
+def test_pwlq_locks_earlier_at_mu_04(nodes, tmp_path, shared_launch):
+    nominal, _ = shared_launch("pwlq", *NOMINAL_PWLQ)
     high, _ = launch(nodes, tmp_path, "mu04", "--controller", "pwlq", "--duration", "3.0", "--mu", "0.4")
     assert high["lockup_time_s"] is not None and high["lockup_time_s"] < nominal["lockup_time_s"], (high, nominal)
     # The clutch feedforward, computed for the nominal mu, is transmitted twice over; the
@@ -90,11 +119,12 @@ def test_pwlq_on_the_extended_plant_locks_without_stalling(nodes, tmp_path):
     assert not m["stalled"] and m["min_engine_rpm"] > 700.0, m
 
 
-def test_explicit_mpc_through_the_nodes_locks_holds_its_constraints_and_matches_online_mpc(nodes, tmp_path):
+def test_explicit_mpc_through_the_nodes_locks_holds_its_constraints_and_matches_online_mpc(nodes, tmp_path,
+                                                                                            shared_launch):
     from clutch_ros.mpc.problem import load_config
 
     config = load_config(Path(__file__).resolve().parents[1] / "config" / "empc.yaml")
-    empc, e_trace = launch(nodes, tmp_path, "empc", "--controller", "empc", "--duration", "3.0")
+    empc, e_trace = shared_launch("empc", *NOMINAL_EMPC)
     _, m_trace = launch(nodes, tmp_path, "mpc", "--controller", "mpc", "--duration", "3.0")
     assert empc["lockup_time_s"] is not None and empc["lockup_time_s"] <= 1.5, empc
     assert empc["infeasible_steps"] == 0 and empc["fallback_steps"] == 0, empc

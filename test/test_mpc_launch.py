@@ -123,9 +123,11 @@ def test_launch_explicit_mpc_on_the_extended_plant_at_mu_0_3(nodes, tmp_path):
 
 @pytest.mark.ros
 @pytest.mark.slow
-@pytest.mark.parametrize("mu", [0.15, 0.4])
-@pytest.mark.parametrize("plant", ["reduced", "extended"])
-@pytest.mark.parametrize("controller", ["empc", "mpc"])
+@pytest.mark.parametrize(("controller", "plant", "mu"), [
+    # The explicit MPC at every corner; the online MPC at two (the headless test above takes all
+    # eight, and a lock-step launch equals the headless one to 1e-9: test_end_to_end).
+    ("empc", "reduced", 0.15), ("empc", "reduced", 0.4), ("empc", "extended", 0.15), ("empc", "extended", 0.4),
+    ("mpc", "reduced", 0.4), ("mpc", "extended", 0.15)])
 def test_launch_locks_at_the_ends_of_the_mu_range(controller, plant, mu, nodes, tmp_path):
     m = ros_launch(nodes, tmp_path, f"{controller}-{plant}-{mu}", "--controller", controller, "--plant", plant,
                    "--mu", str(mu), "--duration", "3.0")

@@ -229,3 +229,21 @@ def test_params_file_and_reset_service_restart_the_launch(nodes, ros_peer, tmp_p
     assert restarted and restarted[0].velocity[0] == pytest.approx(150.0)
     assert restarted[0].velocity[2] == pytest.approx(0.0)
     assert plant.alive()
+
+
+def test_the_plant_names_its_writer_profile_unless_the_environment_names_one():
+    import xml.etree.ElementTree as ET
+
+    from clutch_ros.ros.plant import WRITER_PROFILE, use_writer_profile
+
+    env: dict[str, str] = {}
+    assert use_writer_profile(env) and env == {"FASTRTPS_DEFAULT_PROFILES_FILE": str(WRITER_PROFILE)}
+    for named in ({"FASTDDS_DEFAULT_PROFILES_FILE": "/etc/mine.xml"}, {"FASTRTPS_DEFAULT_PROFILES_FILE": "/x.xml"},
+                  {"RMW_IMPLEMENTATION": "rmw_cyclonedds_cpp"}):
+        env = dict(named)
+        assert not use_writer_profile(env) and env == named
+    ns = {"dds": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+    writer = ET.parse(WRITER_PROFILE).getroot().find("dds:profiles/dds:data_writer", ns)
+    assert writer is not None and writer.get("is_default_profile") == "true"
+    period = writer.find("dds:times/dds:heartbeatPeriod", ns)
+    assert period is not None and int(period.findtext("dds:nanosec", namespaces=ns)) == 50_000_000

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import os
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping, MutableMapping, Sequence
 from typing import Any
 
 from geometry_msgs.msg import AccelStamped, TwistStamped
@@ -18,6 +19,7 @@ from clutch_ros.analysis.configuration import NODE_PARAMETERS
 from clutch_ros.analysis.sim import StepDisturbance
 from clutch_ros.control.failsafe import FOREIGN_WRITER, CommandGuard
 from clutch_ros.core.params import LOCKSTEP_COMMAND_TIMEOUT, DrivelineParams, PlantNodeParams
+from clutch_ros.core.provenance import DATA_DIR
 from clutch_ros.plant.driveline import Driveline, open_loop_profile
 from clutch_ros.plant.sensors import SensorModel, SensorParams
 from clutch_ros.ros import messages
@@ -362,7 +364,28 @@ def run_realtime(node: PlantNode, executor: Waiter) -> None:
         node.publish()
 
 
+WRITER_PROFILE = DATA_DIR / "fastdds_plant.xml"
+"""Fast DDS profile of the plant's writers: a 50 ms heartbeat (the file says why)."""
+
+PROFILE_VARIABLES = ("FASTDDS_DEFAULT_PROFILES_FILE", "FASTRTPS_DEFAULT_PROFILES_FILE")
+
+
+def use_writer_profile(environ: MutableMapping[str, str]) -> bool:
+    """Name :data:`WRITER_PROFILE` in ``environ`` for Fast DDS, unless a profile file is named there already.
+
+    Returns whether it did. Fast DDS reads the file when the process's first
+    participant is created, so this must run before ``rclpy.init``.
+    """
+    if any(environ.get(name) for name in PROFILE_VARIABLES) or not WRITER_PROFILE.is_file():
+        return False
+    if environ.get("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp") not in ("rmw_fastrtps_cpp", "rmw_fastrtps_dynamic_cpp"):
+        return False
+    environ["FASTRTPS_DEFAULT_PROFILES_FILE"] = str(WRITER_PROFILE)
+    return True
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    use_writer_profile(os.environ)
     return run_node(PlantNode, argv, body=_body, message_info=True)
 
 
