@@ -1,3 +1,4 @@
+import os
 from glob import glob
 from pathlib import Path
 
@@ -21,7 +22,8 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
-        ("share/" + package_name + "/config", glob("config/*")),
+        ("share/" + package_name + "/config", [p for p in glob("config/*") if os.path.isfile(p)]),
+        ("share/" + package_name + "/config/tuned", glob("config/tuned/*")),
         ("share/" + package_name + "/launch", glob("launch/*.py")),
         # 'ros2 run clutch_ros plant' finds these in lib/clutch_ros, for colcon and pip alike.
         ("lib/" + package_name, ["scripts/" + name for name in node_executables]),
