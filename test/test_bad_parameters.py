@@ -20,11 +20,13 @@ pytestmark = pytest.mark.ros
 
 def _node_classes() -> dict[str, type]:
     from clutch_ros.ros.controller import ControllerNode
+    from clutch_ros.ros.estimator import EstimatorNode
     from clutch_ros.ros.plant import PlantNode
     from clutch_ros.ros.recorder import RecorderNode
     from clutch_ros.ros.reference import ReferenceNode
 
-    return {"plant": PlantNode, "controller": ControllerNode, "reference": ReferenceNode, "recorder": RecorderNode}
+    return {"plant": PlantNode, "controller": ControllerNode, "reference": ReferenceNode, "recorder": RecorderNode,
+            "estimator": EstimatorNode}
 
 
 def _default(field: dataclasses.Field[Any]) -> Any:
