@@ -41,7 +41,10 @@ its gain error and bias left to the noise), and, stuck, the pseudo-measurement
 :math:`\\omega_e - \\omega_c = 0`. A speed from a tooth wheel is a mean over
 its averaging span, so it is modelled as the speed :math:`L` earlier,
 :math:`y = \\omega - L \\dot\\omega`, with :math:`L` half the span (the window,
-or the time between edges when that is longer). Channels arrive late by their
+or the time between edges when that is longer). A tooth wheel does not see
+the direction of turning, so the reading is :math:`|y|`: it is taken with the
+sign of the predicted :math:`y` (a shaft that swings backwards at the start of
+a launch is otherwise read as turning forwards). Channels arrive late by their
 known delays; the filter runs ``D`` samples behind (``D`` the largest delay),
 where every channel of that sample has arrived, and the estimate it returns is
 predicted forward over the last ``D`` commands to the current sample.
@@ -62,12 +65,20 @@ the update:
   ``frozen_samples`` samples while the estimated speed moved by more than
   ``frozen_motion``;
 * a speed channel is **dropped** when it is NaN for ``dropped_samples`` samples
-  while the estimated speed is above the sensor's minimum speed by
-  ``dropped_margin`` (below it, NaN is the sensor's normal dropout);
+  while both the estimated speed and the channel's last reading (the initial
+  estimate before its first one) are above the sensor's minimum speed by
+  ``dropped_margin``. A signal that fades below the minimum speed is the
+  sensor's normal dropout, whatever the estimate says; a dropped one vanishes
+  from a speed the sensor resolves;
 * the engine torque estimate is **biased** when a two-sided CUSUM of its
   normalised innovation less the innovation's slow mean (time constant
-  ``bias_baseline_time``: the estimate's constant bias is no fault, a step is),
-  with drift ``bias_drift`` and threshold ``bias_threshold``, crosses.
+  ``bias_baseline_time``: the estimate's constant bias, and the slow model
+  error of a plant the filter does not describe, are no fault; a step is),
+  with drift ``bias_drift`` and threshold ``bias_threshold``, crosses. For
+  ``bias_hold_time`` after a mode switch of the filter, the CUSUM is held at
+  zero and the slow mean follows the innovation with a quarter of that time as
+  its time constant: the innovation steps at a switch (or a wrong switch)
+  because the model does, not the sensor.
 """
 
 from __future__ import annotations
@@ -137,11 +148,15 @@ class EstimatorParams(ParamsBase):
                                 unit="rad/s", lo=0.0, hi=100.0)
     dropped_samples: int = spec(5, "NaN samples of a speed channel above its minimum speed that make it dropped",
                                 lo=1, hi=1000)
-    dropped_margin: float = spec(3.0, "how far above the sensor's minimum speed the estimate must be for a NaN "
-                                 "to count", unit="rad/s", lo=0.0, hi=100.0)
+    dropped_margin: float = spec(3.0, "how far above the sensor's minimum speed the estimate and the channel's last "
+                                 "reading must be for a NaN to count", unit="rad/s", lo=0.0, hi=100.0)
     bias_drift: float = spec(1.0, "CUSUM drift on the normalised engine-torque innovation", lo=0.0, hi=100.0)
     bias_threshold: float = spec(5.0, "CUSUM threshold of the engine-torque bias alarm", lo=0.1, hi=1e4)
-    bias_baseline_time: float = spec(0.5, "time constant of the slow mean of the normalised engine-torque innovation "
+    bias_hold_time: float = spec(0.1, "time after a mode switch of the filter during which the engine-torque CUSUM "
+                                 "is held at zero and its slow mean follows the innovation with a quarter of this "
+                                 "time as time constant (the model's step at a switch is no sensor fault)", unit="s",
+                                 lo=0.0, hi=10.0)
+    bias_baseline_time: float = spec(0.1, "time constant of the slow mean of the normalised engine-torque innovation "
                                      "(the estimate's constant bias) the CUSUM is taken from", unit="s",
                                      lo=0.01, hi=1000.0)
 
@@ -254,6 +269,7 @@ class DrivelineEstimator:
         self.limit = TorqueLimit(p)
         self.static_ratio = p.static_friction_ratio
         self.baseline_gain = 1.0 - math.exp(-dt / q.bias_baseline_time)
+        self.hold_gain = 1.0 - math.exp(-4.0 * dt / q.bias_hold_time) if q.bias_hold_time > 0.0 else 1.0
         self.maps = []
         self.rates = []
         for mode in (SLIP, STICK):
@@ -307,6 +323,8 @@ class DrivelineEstimator:
         self.missing = {c: 0 for c in SPEEDS}
         self.cusum = [0.0, 0.0]
         self.baseline = 0.0
+        self.last_reading = {c: math.nan for c in SPEEDS}
+        self.switched = -(10**9)
 
     def _initial(self, y: dict[str, float]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         p, q = self.design, self.params
@@ -436,6 +454,9 @@ class DrivelineEstimator:
         self._diagnose(values, stamp_ns * 1e-9)
         if m == 0 or self.z is None or self.P is None:
             self.z, self.P = self._initial(values)
+            for c, j in zip(SPEEDS, (WE, WC, WV)):  # a channel not read yet: its last known value is the prior
+                if not math.isfinite(self.last_reading[c]):
+                    self.last_reading[c] = float(self.z[j])
         else:
             command = self.commands[0]  # applied over [m - 1, m]
             mean, self.capacity, self.demand = self._actuator(self.capacity, self.demand, command)
@@ -445,23 +466,34 @@ class DrivelineEstimator:
         for c in self.faults:
             z_meas[_ROWS.index(c)] = math.nan
         H, h0, R = self._measurement_rows(self.z, self.mode, self.capacity)
+        for row in range(len(SPEEDS)):  # a tooth wheel reads the speed without its sign: y = |H z + h0|
+            if float(H[row] @ self.z) + h0[row] < 0.0:
+                z_meas[row] = -z_meas[row]
         P_prior = self.P
         self.z, self.P, innovation, _, nis, rows = update(self.z, self.P, z_meas - h0, H, R)
         self._torque_cusum(innovation, H, P_prior, stamp_ns * 1e-9)
         self._health(nis, rows)
+        mode = self.mode
         self._switch(values)
+        if self.mode != mode:
+            self.switched = m
 
     def _torque_cusum(self, innovation: NDArray[np.float64], H: NDArray[np.float64],
                       P: NDArray[np.float64], t: float) -> None:
         nu = innovation[3]
         if not math.isfinite(nu) or "engine_torque" in self.faults:
             return
+        q = self.params
         h = H[3]
         s = math.sqrt(float(h @ P @ h) + self.R[3, 3])
-        q = self.params
         # the estimate's own bias is constant: the CUSUM looks at steps away from the slow mean
+        holding = (self.k - self.lag - self.switched) * self.dt < q.bias_hold_time - 1e-9
+        g = self.hold_gain if holding else self.baseline_gain
         r = nu / s - self.baseline
-        self.baseline += self.baseline_gain * (nu / s - self.baseline)
+        self.baseline += g * r
+        if holding:
+            self.cusum = [0.0, 0.0]
+            return
         self.cusum[0] = max(0.0, self.cusum[0] + r - q.bias_drift)
         self.cusum[1] = max(0.0, self.cusum[1] - r - q.bias_drift)
         if max(self.cusum) > q.bias_threshold:
@@ -477,7 +509,7 @@ class DrivelineEstimator:
         q = self.params
         if self.z is None:
             for c in SPEEDS:
-                self.previous[c] = values.get(c, math.nan)
+                self.previous[c] = self.last_reading[c] = values.get(c, math.nan)
             return
         for c, j in zip(SPEEDS, (WE, WC, WV)):
             value = values.get(c, math.nan)
@@ -491,7 +523,10 @@ class DrivelineEstimator:
                     self._fault(c, "frozen", t)
             else:
                 self.repeats[c] = 0
-            if not math.isfinite(value) and abs(estimate) > self.min_speed[c] + q.dropped_margin:
+            bound = self.min_speed[c] + q.dropped_margin
+            if math.isfinite(value):
+                self.last_reading[c] = value
+            if not math.isfinite(value) and abs(estimate) > bound and self.last_reading[c] > bound:
                 self.missing[c] += 1
                 if self.missing[c] >= q.dropped_samples:
                     self._fault(c, "dropped", t)
