@@ -44,8 +44,10 @@ def test_every_strategy_launches_on_the_estimate(controller: str) -> None:
 
 
 def test_the_paper_pwlq_on_the_estimate_stays_safe() -> None:
-    # Its clutch demand reaches full clamp at 0.3 s; the engine-torque CUSUM then raises a false bias alarm
-    # (docs/estimation.md), and the supervisor opens the clutch: the launch is lost but the engine lives.
+    # Its clutch demand switches between 0 and full clamp; at the stick-to-slip switch of 1.87 s the filter's
+    # wound-up shaft torque sends its clutch speed through zero, the filter diverges and, at 2.12 s, the
+    # engine-torque CUSUM raises a bias alarm (docs/estimation.md). The supervisor opens the clutch: the
+    # launch is lost but the engine lives.
     trace = estimated("pwlq_paper")
     metrics = launch_metrics(trace)
     assert not metrics["stalled"] and metrics["min_engine_rpm"] > 700.0

@@ -42,9 +42,13 @@ its gain error and bias left to the noise), and, stuck, the pseudo-measurement
 its averaging span, so it is modelled as the speed :math:`L` earlier,
 :math:`y = \\omega - L \\dot\\omega`, with :math:`L` half the span (the window,
 or the time between edges when that is longer). A tooth wheel does not see
-the direction of turning, so the reading is :math:`|y|`: it is taken with the
-sign of the predicted :math:`y` (a shaft that swings backwards at the start of
-a launch is otherwise read as turning forwards). Channels arrive late by their
+the direction of turning, so the reading is :math:`|y|`. It is taken as negative
+when the predicted :math:`y` is negative and the speed estimated at the last
+sample was below the sensor's minimum speed plus ``dropped_margin`` or
+negative: a shaft that swings backwards through zero at the start of a launch
+is otherwise read as turning forwards, while a speed does not reverse within
+one sample from above that band (a prediction that says so is the model's
+error, as at a stick-to-slip switch with the shaft wound up). Channels arrive late by their
 known delays; the filter runs ``D`` samples behind (``D`` the largest delay),
 where every channel of that sample has arrived, and the estimate it returns is
 predicted forward over the last ``D`` commands to the current sample.
@@ -452,6 +456,7 @@ class DrivelineEstimator:
 
     def _filter(self, m: int, values: dict[str, float], stamp_ns: int) -> None:
         self._diagnose(values, stamp_ns * 1e-9)
+        before = self.z
         if m == 0 or self.z is None or self.P is None:
             self.z, self.P = self._initial(values)
             for c, j in zip(SPEEDS, (WE, WC, WV)):  # a channel not read yet: its last known value is the prior
@@ -466,8 +471,10 @@ class DrivelineEstimator:
         for c in self.faults:
             z_meas[_ROWS.index(c)] = math.nan
         H, h0, R = self._measurement_rows(self.z, self.mode, self.capacity)
-        for row in range(len(SPEEDS)):  # a tooth wheel reads the speed without its sign: y = |H z + h0|
-            if float(H[row] @ self.z) + h0[row] < 0.0:
+        q = self.params
+        for row, (c, j) in enumerate(zip(SPEEDS, (WE, WC, WV))):  # a tooth wheel reads the speed without its sign
+            low = before is None or float(before[j]) < self.min_speed[c] + q.dropped_margin
+            if low and float(H[row] @ self.z) + h0[row] < 0.0:
                 z_meas[row] = -z_meas[row]
         P_prior = self.P
         self.z, self.P, innovation, _, nis, rows = update(self.z, self.P, z_meas - h0, H, R)
