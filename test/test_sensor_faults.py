@@ -81,3 +81,12 @@ def test_other_strategies_open_the_clutch_on_a_dropped_speed(controller: str) ->
     first = int(np.argmax(trace.sensor_fault))
     assert first > 0 and trace.clutch_demand[-1] == 0.0
     assert not launch_metrics(trace)["stalled"] and trace.engine_speed.min() > 700.0 * RPM
+
+
+def test_a_wheel_speed_lost_at_low_speed_is_detected_once_the_wheel_should_be_read() -> None:
+    # at 0.4 s the wheel turns below the ABS sensor's 2 rad/s, where NaN is its normal dropout: the silence counts
+    # once the estimate is three standard deviations above 2 + 3 rad/s (measured 0.43 s after the fault)
+    trace = launch(SensorFault("wheel_speed", "dropped", START))
+    assert trace.metadata["detected_faults"] == {"wheel_speed": "dropped"}
+    assert START <= trace.metadata["fault_times"]["wheel_speed"] <= START + 0.5
+    assert not launch_metrics(trace)["stalled"] and trace.engine_speed.min() > 700.0 * RPM

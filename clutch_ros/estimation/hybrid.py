@@ -69,11 +69,12 @@ the update:
   ``frozen_samples`` samples while the estimated speed moved by more than
   ``frozen_motion``;
 * a speed channel is **dropped** when it is NaN for ``dropped_samples`` samples
-  while both the estimated speed and the channel's last reading (the initial
-  estimate before its first one) are above the sensor's minimum speed by
-  ``dropped_margin``. A signal that fades below the minimum speed is the
-  sensor's normal dropout, whatever the estimate says; a dropped one vanishes
-  from a speed the sensor resolves;
+  while the estimated speed is above the sensor's minimum speed by
+  ``dropped_margin`` and so is either the channel's last reading (the initial
+  estimate before its first one) or the estimate less three of its standard
+  deviations. A signal that fades below the minimum speed is the sensor's
+  normal dropout while the estimate may be wrong; a dropped one vanishes from a
+  speed the sensor resolves, or stays absent where the filter is sure it would;
 * the engine torque estimate is **biased** when a two-sided CUSUM of its
   normalised innovation less the innovation's slow mean (time constant
   ``bias_baseline_time``: the estimate's constant bias, and the slow model
@@ -533,7 +534,9 @@ class DrivelineEstimator:
             bound = self.min_speed[c] + q.dropped_margin
             if math.isfinite(value):
                 self.last_reading[c] = value
-            if not math.isfinite(value) and abs(estimate) > bound and self.last_reading[c] > bound:
+            # absent, not faded below the minimum speed (see the module docstring)
+            sure = self.P is not None and abs(estimate) - 3.0 * math.sqrt(max(float(self.P[j, j]), 0.0)) > bound
+            if not math.isfinite(value) and abs(estimate) > bound and (self.last_reading[c] > bound or sure):
                 self.missing[c] += 1
                 if self.missing[c] >= q.dropped_samples:
                     self._fault(c, "dropped", t)
