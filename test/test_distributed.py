@@ -156,10 +156,12 @@ def test_build_empc_on_the_cluster_gives_the_local_partition(cluster: LocalProce
                                                               monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("CLUTCH_ROS_CACHE_DIR", "")  # no point-location arrays to build after the partition
     out = tmp_path / "n1.npz"
+    # The local build first: on a fresh clone it compiles the numba kernels once, into numba's cache,
+    # and the workers load them from there instead of compiling them each.
+    local = build_partition(DrivelineParams(), EmpcConfig(horizon=1), progress=False, samples=500, jobs=1)
     assert build_main(["--horizon", "1", "--samples", "500", "--out", str(out), "--quiet",
                        "--scheduler", cluster.address]) == 0
     remote = load_partition(out)
-    local = build_partition(DrivelineParams(), EmpcConfig(horizon=1), progress=False, samples=500, jobs=1)
     assert remote.header["build_scheduler"] == cluster.address
     assert remote.nregions == local.nregions > 0
     assert remote.header["distinct_laws"] == local.header["distinct_laws"]
