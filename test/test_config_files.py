@@ -125,3 +125,16 @@ def test_missing_config_file_is_named(tmp_path):
         load_ros_params_file(tmp_path / "nope.yaml")
     with pytest.raises(ParameterError, match="no such file"):
         unknown_parameters(tmp_path / "nope.yaml")
+
+
+def test_no_domain_check_skips_the_check_and_refuses_free_domain(tmp_path, capsys, monkeypatch):
+    checked: list[object] = []
+    monkeypatch.setattr(launcher, "check_domain", lambda *a, **k: checked.append(a) or "")
+    monkeypatch.setattr(launcher, "_run", lambda *a, **k: 0)
+    assert launcher.main(["--no-domain-check", "--bag", str(tmp_path / "a")]) == 0
+    assert checked == []
+    assert launcher.main(["--bag", str(tmp_path / "b")]) == 0
+    assert len(checked) == 1
+    with pytest.raises(SystemExit) as exit_info:
+        launcher.main(["--no-domain-check", "--free-domain", "--bag", str(tmp_path / "c")])
+    assert exit_info.value.code == 2 and "--free-domain" in capsys.readouterr().err

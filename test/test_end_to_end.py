@@ -19,7 +19,9 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 def launch(nodes, tmp_path: Path, name: str, *args: str, timeout: float = 240.0):  # type: ignore[no-untyped-def]
     """Run ``clutch_ros launch`` and return its metrics and the trace read back from its bag."""
     bag = tmp_path / name
-    proc = nodes.start("launch", "--bag", str(bag), "--json", "--no-plot", *args, name=f"launch-{name}")
+    # The session's own domain: the launcher's check for other nodes is tested in test_foreign_writers.
+    proc = nodes.start("launch", "--bag", str(bag), "--json", "--no-plot", "--no-domain-check", *args,
+                       name=f"launch-{name}")
     code = proc.wait(timeout)
     out = proc.output()
     assert code == 0, out

@@ -82,7 +82,9 @@ def test_the_plant_publishes_what_a_tcu_reads(nodes, ros_peer) -> None:
 def launch(nodes, tmp_path: Path, name: str, *args: str, timeout: float = 240.0):  # type: ignore[no-untyped-def]
     """Run ``clutch_ros launch`` in lock-step and return its metrics, the trace of its bag and the bag's topics."""
     bag = tmp_path / name
-    proc = nodes.start("launch", "--bag", str(bag), "--json", "--no-plot", *args, name=f"launch-{name}")
+    # The session's own domain: the launcher's check for other nodes is tested in test_foreign_writers.
+    proc = nodes.start("launch", "--bag", str(bag), "--json", "--no-plot", "--no-domain-check", *args,
+                       name=f"launch-{name}")
     code = proc.wait(timeout)
     out = proc.output()
     assert code == 0, out
@@ -143,9 +145,9 @@ def test_state_source_switches_at_run_time_without_a_missed_sample(ros_peer, tmp
     """estimated -> measured at 0.3 s -> estimated at 0.6 s, in lock-step held to real time."""
     bag = tmp_path / "switch"
     (tmp_path / "pace.yaml").write_text("plant:\n  ros__parameters:\n    lockstep_speed_limit: 1.0\n")
-    cmd = [sys.executable, "-m", "clutch_ros", "launch", "--controller", "pwlq", "--mu", "0.3", "--duration", "1.5",
-           "--sensors", "production", "--state-source", "estimated", "--bag", str(bag), "--no-plot", "--json",
-           "--params-file", str(tmp_path / "pace.yaml")]
+    cmd = [sys.executable, "-m", "clutch_ros", "launch", "--no-domain-check", "--controller", "pwlq", "--mu", "0.3",
+           "--duration", "1.5", "--sensors", "production", "--state-source", "estimated", "--bag", str(bag),
+           "--no-plot", "--json", "--params-file", str(tmp_path / "pace.yaml")]
     node = ros_peer.node
     client = node.create_client(SetParameters, "/controller/set_parameters")
     sim_ns = [-1]

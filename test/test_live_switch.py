@@ -88,8 +88,8 @@ def test_switches_keep_every_state_answered_and_never_trip_the_failsafe(mode, ro
     else:
         env["CLUTCH_ROS_CACHE_DIR"] = str(tmp_path / "cache")  # empty: nothing built before
         (tmp_path / "cache").mkdir()
-    cmd = [sys.executable, "-m", "clutch_ros", "launch", "--mode", mode, "--duration", str(duration),
-           "--controller", "pwlq", "--bag", str(bag), "--no-plot", "--json"]
+    cmd = [sys.executable, "-m", "clutch_ros", "launch", "--no-domain-check", "--mode", mode,
+           "--duration", str(duration), "--controller", "pwlq", "--bag", str(bag), "--no-plot", "--json"]
     if mode == "lockstep":
         cmd += ["--params-file", str(tmp_path / "pace.yaml")]
         (tmp_path / "pace.yaml").write_text("plant:\n  ros__parameters:\n    lockstep_speed_limit: 1.0\n")

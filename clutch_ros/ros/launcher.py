@@ -68,6 +68,9 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--free-domain", action="store_true",
                         help="when the ROS domain already holds clutch_ros nodes or writers of the launch's topics, "
                              "run on a free domain instead of refusing")
+    parser.add_argument("--no-domain-check", action="store_true",
+                        help="start without first looking for other nodes and writers on the ROS domain (3-4 s): "
+                             "for a domain known to be the launch's alone, such as a test session's own")
     parser.add_argument("--keystore", type=Path,
                         help="SROS2 keystore: each node runs under its enclave /clutch_ros/<node>, security "
                              "enforced (needs a middleware built with DDS security; docs/interface.md)")
@@ -266,7 +269,7 @@ def run(args: argparse.Namespace) -> int:
     if args.keystore is not None:
         env = secure_environment(env, args.keystore)
     try:
-        refused = check_domain(env, free_domain=args.free_domain)
+        refused = "" if args.no_domain_check else check_domain(env, free_domain=args.free_domain)
     except LaunchError as exc:
         refused = str(exc)
     if refused:
@@ -378,7 +381,10 @@ def report(bag: Path, args: argparse.Namespace, wall: float) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.no_domain_check and args.free_domain:
+        parser.error("--free-domain needs the domain check that --no-domain-check skips")
     if not check_arguments(args):
         return 2
     return run(args)
