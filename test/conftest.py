@@ -41,6 +41,22 @@ def _shm_in_use() -> set[str]:
 
 
 @pytest.fixture(scope="session", autouse=True)
+def sigint_as_in_a_terminal() -> Iterator[None]:
+    """SIGINT handled in this process, so the processes the tests start inherit no ignored SIGINT.
+
+    A shell starts a background job (``make test &``) with SIGINT ignored, and Python leaves an
+    inherited ignored SIGINT ignored: the Ctrl-C tests' launcher and build would then not see the
+    SIGINT they are sent. The tests are about a Ctrl-C in a terminal, where SIGINT is delivered.
+    """
+    ignored = signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    if ignored:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    if ignored:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+@pytest.fixture(scope="session", autouse=True)
 def ros_isolation() -> Iterator[None]:
     """A private DDS domain, localhost-only discovery, logs and built locators in temp dirs, shm files cleaned."""
     log_dir = tempfile.mkdtemp(prefix="clutch_ros_log_")
