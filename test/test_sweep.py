@@ -232,3 +232,31 @@ def test_a_design_axis_the_controller_does_not_read_is_warned_of_or_with_strict_
     assert main(argv) == 0
     assert "warning: design.clutch_mu_nominal" in capsys.readouterr().err
     assert out.exists()
+
+
+def test_sensing_axes_run_the_launch_of_sim_on_production_sensors() -> None:
+    from clutch_ros.analysis.metrics import launch_metrics
+    from clutch_ros.analysis.sim import simulate
+    from clutch_ros.core.params import DrivelineParams
+    from clutch_ros.plant.sensors import SensorParams
+
+    point = {"mu": 0.3, "controller": "pwlq", "sensors": "production", "state_source": "estimated"}
+    row = run_launch(point, 2.0)
+    assert row["error"] == ""
+    alone = launch_metrics(simulate(controller="pwlq", plant=DrivelineParams(clutch_mu=0.3), duration=2.0,
+                                    sensors=SensorParams(sensor_model="production"), state_source="estimated"))
+    for key in ("lockup_time_s", "min_engine_rpm", "dissipated_energy_kJ", "max_abs_jerk_mps3"):
+        assert row[key] == pytest.approx(alone[key], rel=1e-12, abs=1e-12), key
+    ideal = run_launch({"mu": 0.3, "controller": "pwlq"}, 2.0)
+    assert ideal["min_engine_rpm"] != row["min_engine_rpm"]  # the estimate, not the truth, was read
+    refused = run_launch({**point, "state_source": "measured"}, 2.0)  # production sensors are no state
+    assert "state_source" in refused["error"]
+
+
+def test_command_line_sensing_flags_fix_every_launch(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "sensing.csv"
+    assert main(["--out", str(out), "--set", "mu=0.2,0.3", "--duration", "1.5", "--sensors", "production",
+                 "--state-source", "estimated", "--quiet", "--no-plots", "--jobs", "1"]) == 0
+    table = pandas.read_csv(out)
+    assert list(table["sensors"]) == ["production"] * 2 and list(table["state_source"]) == ["estimated"] * 2
+    assert table["error"].isna().all()  # an empty error cell: every launch ran

@@ -219,3 +219,20 @@ def test_sweep_and_sim_run_a_tuned_file_alike(tmp_path: Path, capsys: pytest.Cap
     assert sim_main(["--controller", "pi", "--mu", "0.3", "--duration", "2.5", "--json"]) == 0
     default = json.loads(capsys.readouterr().out)
     assert abs(default["dissipated_energy_kJ"] - tuned["dissipated_energy_kJ"]) > 0.1  # the file changed the launch
+
+
+def test_tuning_on_production_sensors_evaluates_the_launches_of_sim() -> None:
+    from clutch_ros.analysis.sim import simulate
+    from clutch_ros.plant.sensors import SensorParams
+
+    study = TuneStudy(name="sensing", duration=2.0, scenarios=SMALL.scenarios[:1])
+    rows = evaluate(default_candidate("pwlq"), study.scenarios, duration=2.0, sensors="production",
+                    state_source="estimated")
+    alone = launch_metrics(simulate(controller="pwlq", plant=study.scenarios[0].plant_params(), duration=2.0,
+                                    design=DrivelineParams(), pedal=study.scenarios[0].pedal,
+                                    sensors=SensorParams(sensor_model="production"), state_source="estimated"))
+    assert rows[0]["min_engine_rpm"] == pytest.approx(alone["min_engine_rpm"], rel=1e-12)
+    summary = tune("pwlq", study, trials=1, sensors="production", state_source="estimated")
+    assert summary["sensors"] == "production" and summary["default_scenarios"] == rows
+    with pytest.raises(TuneError, match="state-source estimated"):
+        tune("pwlq", study, trials=1, sensors="production")

@@ -38,7 +38,10 @@ the plant model and the initial speeds (:func:`clutch_ros.analysis.sim.design_pa
 ``grade`` change the car the controller knows. ``design.<field>`` sets what the
 controller sees, for studies of a controller designed for another car.
 ``pi.<field>`` sets the PI tuning (:class:`~clutch_ros.control.pi.PiParams`)
-of the ``pi`` launches. ``--params-file`` starts every launch from a ROS
+of the ``pi`` launches. ``sensors`` (``ideal`` or ``production``) and
+``state_source`` (``measured`` or ``estimated``) choose what the controller reads,
+as in ``clutch_ros sim`` (``--sensors`` and ``--state-source`` fix them for
+every launch). ``--params-file`` starts every launch from a ROS
 parameter file (a tuned configuration of ``clutch_ros tune``); see
 :func:`params_file_fixed`.
 """
@@ -68,6 +71,7 @@ from clutch_ros.control.reference import ReferenceParams
 from clutch_ros.control.supervisor import ControllerParams
 from clutch_ros.core.distributed import DistributedError, cluster_threads, run_map
 from clutch_ros.core.params import RPM, DrivelineParams, ParameterError
+from clutch_ros.plant.sensors import SensorParams
 
 __all__ = ["SweepError", "Study", "parse_values", "load_study", "unread_axes", "launch_points", "run_launch",
            "run_study", "params_file_fixed", "write_table", "summary_plots", "main"]
@@ -80,6 +84,8 @@ SHORT_AXES = {
     "plant": ("plant", "plant_model"),
     "pedal": ("pedal", "pedal"),
     "controller": ("controller", "strategy"),
+    "sensors": ("sensing", "sensor_model"),
+    "state_source": ("sensing", "state_source"),
 }
 """Short axis name -> (target, field)."""
 
@@ -297,7 +303,8 @@ def launch_points(study: Study) -> Iterator[dict[str, Any]]:
 
 
 def _split(point: Mapping[str, Any]) -> tuple[dict[str, dict[str, Any]], float | None]:
-    groups: dict[str, dict[str, Any]] = {"plant": {}, "design": {}, "reference": {}, "controller": {}, "pi": {}}
+    groups: dict[str, dict[str, Any]] = {"plant": {}, "design": {}, "reference": {}, "controller": {}, "pi": {},
+                                         "sensing": {}}
     pedal = None
     for name, value in point.items():
         if name in SHORT_AXES:
@@ -343,9 +350,11 @@ def run_launch(point: Mapping[str, Any], duration: float) -> dict[str, Any]:
         settings = _params(ControllerParams, groups["controller"])
         reference = _params(ReferenceParams, groups["reference"])
         options = groups["pi"] if settings.strategy == "pi" else None
+        sensing = groups["sensing"]
+        sensors = SensorParams(sensor_model=sensing["sensor_model"]) if "sensor_model" in sensing else None
         trace = simulate(controller=settings.strategy, plant=plant, reference=reference,
                          controller_params=settings, duration=duration, design=design, pedal=pedal, reuse=True,
-                         options=options)
+                         options=options, sensors=sensors, state_source=sensing.get("state_source", "measured"))
         row.update(launch_metrics(trace))
         row["error"] = ""
     except Exception as exc:  # one failed launch is a row of the study, not the end of it
@@ -494,6 +503,11 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, help="seed of the random draws")
     parser.add_argument("--controllers", help="comma-separated strategies, replacing the file's list")
     parser.add_argument("--duration", type=float, help="simulated time per launch in s")
+    parser.add_argument("--sensors", choices=("ideal", "production"),
+                        help="what the controllers read in every launch (default ideal; or the axis 'sensors')")
+    parser.add_argument("--state-source", choices=("measured", "estimated"),
+                        help="the sensors or the estimator's estimate, in every launch (default measured; or the "
+                             "axis 'state_source'); production sensors need estimated")
     parser.add_argument("--params-file", type=Path, action="append", default=[],
                         help="ROS parameter file whose controller, reference and plant values every launch starts "
                              "from (repeatable; the study's fixed values and axes win)")
@@ -515,6 +529,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             study = dataclasses.replace(study, duration=_check_study_duration(args.duration))
         if args.params_file:
             study = dataclasses.replace(study, fixed={**params_file_fixed(args.params_file), **study.fixed})
+        sensing = {k: v for k, v in (("sensors", args.sensors), ("state_source", args.state_source)) if v}
+        if sensing:
+            study = dataclasses.replace(study, fixed={**study.fixed, **sensing})
         for problem in unread_axes(study):
             if args.strict:
                 raise SweepError(f"{problem} (--strict)")

@@ -79,6 +79,7 @@ from clutch_ros.control.supervisor import ControllerParams
 from clutch_ros.core.distributed import DistributedError, cluster_threads, run_map
 from clutch_ros.core.params import RPM, DrivelineParams, ParameterError
 from clutch_ros.core.provenance import git_revision
+from clutch_ros.plant.sensors import SensorParams
 
 __all__ = ["TuneError", "Scenario", "TuneStudy", "Candidate", "Tunable", "SPACES", "OBJECTIVE_SCALES", "PENALTIES",
            "DEFAULT_SCENARIOS", "scenario_cost", "evaluate", "objective", "load_study", "default_candidate",
@@ -442,21 +443,26 @@ def _gains_file(gains: Mapping[str, Any]) -> str:
     return str(path)
 
 
-def evaluate(params: Candidate, scenarios: Sequence[Scenario], *, duration: float = 4.0) -> list[dict[str, Any]]:
+def evaluate(params: Candidate, scenarios: Sequence[Scenario], *, duration: float = 4.0, sensors: str = "ideal",
+             state_source: str = "measured") -> list[dict[str, Any]]:
     """Run candidate ``params`` on every scenario; one dict per scenario, in order.
 
     Each dict holds the metrics of :data:`_SUMMARY_KEYS` and ``cost``
     (:func:`scenario_cost`). Every controller sees the nominal design model.
     Reduced-plant launches of a batched strategy run in one
-    :func:`~clutch_ros.analysis.batch.simulate_batch`.
+    :func:`~clutch_ros.analysis.batch.simulate_batch`. ``sensors`` and
+    ``state_source`` choose what the controller reads, as in ``clutch_ros sim``
+    (launches on production sensors or on the estimate run one by one).
     """
+    sensing = SensorParams(sensor_model=sensors)
     settings = params.controller_params.replace(strategy=params.controller)
     if params.gains is not None:
         settings = settings.replace(pwlq_gains_file=_gains_file(params.gains))
     nominal = DrivelineParams()
     plants = [s.plant_params() for s in scenarios]
     results: list[dict[str, Any] | None] = [None] * len(scenarios)
-    batched = [k for k, s in enumerate(scenarios) if s.plant == "reduced" and params.controller in BATCH_STRATEGIES]
+    batched = [k for k, s in enumerate(scenarios) if s.plant == "reduced" and params.controller in BATCH_STRATEGIES
+               and sensors == "ideal" and state_source == "measured"]
     if batched:
         trace = simulate_batch(controller=params.controller, plants=[plants[k] for k in batched],
                                reference=params.reference, controller_params=settings, duration=duration,
@@ -470,7 +476,7 @@ def evaluate(params: Candidate, scenarios: Sequence[Scenario], *, duration: floa
             continue
         run = simulate(controller=params.controller, plant=plants[k], reference=params.reference,
                        controller_params=settings, duration=duration, design=nominal, options=dict(params.options),
-                       pedal=scenario.pedal, reuse=True)
+                       pedal=scenario.pedal, reuse=True, sensors=sensing, state_source=state_source)
         single = launch_metrics(run)
         results[k] = {key: _plain(single.get(key)) for key in _SUMMARY_KEYS}
     out: list[dict[str, Any]] = []
@@ -481,13 +487,14 @@ def evaluate(params: Candidate, scenarios: Sequence[Scenario], *, duration: floa
     return out
 
 
-def _evaluate_part(work: tuple[Candidate, list[Scenario], float]) -> list[dict[str, Any]]:
-    candidate, scenarios, duration = work
-    return evaluate(candidate, scenarios, duration=duration)
+def _evaluate_part(work: tuple[Candidate, list[Scenario], float, str, str]) -> list[dict[str, Any]]:
+    candidate, scenarios, duration, sensors, state_source = work
+    return evaluate(candidate, scenarios, duration=duration, sensors=sensors, state_source=state_source)
 
 
 def evaluate_on_cluster(params: Candidate, scenarios: Sequence[Scenario], *, scheduler: str, duration: float = 4.0,
-                        parts: int | None = None) -> list[dict[str, Any]]:
+                        parts: int | None = None, sensors: str = "ideal",
+                        state_source: str = "measured") -> list[dict[str, Any]]:
     """:func:`evaluate` with the scenarios split into ``parts`` consecutive runs on the Dask cluster of ``scheduler``.
 
     ``parts`` defaults to the cluster's worker threads. A part batches fewer
@@ -496,7 +503,8 @@ def evaluate_on_cluster(params: Candidate, scenarios: Sequence[Scenario], *, sch
     """
     count = max(1, min(len(scenarios), parts or cluster_threads(scheduler)))
     bounds = np.linspace(0, len(scenarios), count + 1).round().astype(int)
-    work = [(params, list(scenarios[a:b]), duration) for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
+    work = [(params, list(scenarios[a:b]), duration, sensors, state_source)
+            for a, b in zip(bounds[:-1], bounds[1:], strict=True) if b > a]
     return [row for part in run_map(_evaluate_part, work, scheduler=scheduler, name="clutch_ros-tune") for row in part]
 
 
@@ -535,6 +543,7 @@ def _sampler(name: str, seed: int | None) -> Any:
 
 def tune(controller: str, study: TuneStudy, *, trials: int = 30, seed: int | None = 0, sampler: str = "tpe",
          storage: str | None = None, progress: bool = False, scheduler: str | None = None,
+         sensors: str = "ideal", state_source: str = "measured",
          evaluator: Callable[[Candidate, Sequence[Scenario]], list[dict[str, Any]]] | None = None) -> dict[str, Any]:
     """Minimise the objective of ``controller`` over ``study``; ``trials`` is the study's total.
 
@@ -551,6 +560,8 @@ def tune(controller: str, study: TuneStudy, *, trials: int = 30, seed: int | Non
         raise TuneError(f"strategy {controller!r} cannot be tuned; choose one of {', '.join(SPACES)}")
     if trials < 1:
         raise TuneError(f"--trials must be at least 1, got {trials!r}")
+    if sensors == "production" and state_source == "measured":
+        raise TuneError("--sensors production needs --state-source estimated: production sensors give no state")
     if evaluator is not None:
         run = evaluator
     elif scheduler is not None:
@@ -558,10 +569,11 @@ def tune(controller: str, study: TuneStudy, *, trials: int = 30, seed: int | Non
 
         def run(candidate: Candidate, scenarios: Sequence[Scenario]) -> list[dict[str, Any]]:
             return evaluate_on_cluster(candidate, scenarios, scheduler=scheduler, duration=study.duration,
-                                       parts=threads)
+                                       parts=threads, sensors=sensors, state_source=state_source)
     else:
         def run(candidate: Candidate, scenarios: Sequence[Scenario]) -> list[dict[str, Any]]:
-            return evaluate(candidate, scenarios, duration=study.duration)
+            return evaluate(candidate, scenarios, duration=study.duration, sensors=sensors,
+                            state_source=state_source)
     default_rows = run(default_candidate(controller), study.scenarios)
     space = SPACES[controller]
 
@@ -595,7 +607,7 @@ def tune(controller: str, study: TuneStudy, *, trials: int = 30, seed: int | Non
     return {
         "controller": controller, "study": study.name, "study_name": name, "duration_s": study.duration,
         "scenarios": [dataclasses.asdict(s) for s in study.scenarios],
-        "sampler": sampler, "seed": seed, "storage": storage,
+        "sampler": sampler, "seed": seed, "storage": storage, "sensors": sensors, "state_source": state_source,
         "trials": len([t for t in optuna_study.trials if t.state == optuna.trial.TrialState.COMPLETE]),
         "default_objective": objective(default_rows), "best_objective": objective(best_rows),
         "best_trial": best.number, "best_params": dict(best.params),
@@ -673,6 +685,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--storage", help="Optuna storage URL (sqlite:///tune.db): the same study continues")
     parser.add_argument("--seed", type=int, default=0, help="sampler seed (default 0)")
     parser.add_argument("--sampler", choices=("tpe", "cmaes", "random"), default="tpe", help="default tpe")
+    parser.add_argument("--sensors", choices=("ideal", "production"), default="ideal",
+                        help="what the controller reads in every scenario (default ideal)")
+    parser.add_argument("--state-source", choices=("measured", "estimated"), default="measured",
+                        help="the sensors or the estimator's estimate (default measured); production needs estimated")
     parser.add_argument("--scheduler", metavar="ADDRESS",
                         help="evaluate each trial's scenarios on the Dask cluster of this scheduler, e.g. "
                              "tcp://127.0.0.1:8786 (pip install 'clutch_ros[cluster]'); the same result as here")
@@ -696,7 +712,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         study = load_study(args.study)
         with _quiet_warnings():
             summary = tune(args.controller, study, trials=args.trials, seed=args.seed, sampler=args.sampler,
-                           storage=args.storage, progress=not args.json, scheduler=args.scheduler)
+                           storage=args.storage, progress=not args.json, scheduler=args.scheduler,
+                           sensors=args.sensors, state_source=args.state_source)
             if args.out is not None:
                 best = candidate_from_params(args.controller, summary["best_params"], full_gains=True,
                                              command=command)
