@@ -105,9 +105,11 @@ def test_killed_controller_trips_the_failsafe_and_a_restarted_one_takes_over(nod
     assert failsafe[after].mean() < 0.05, ("the replacement must keep control", failsafe[after].sum())
     assert not failsafe[-1], "the launch must end under control"
     assert "fail-safe opens the clutch" in plant.output() and "valid commands again" in plant.output()
-    # The recorder kept every sample the plant published: 0 .. 10 s at 100 Hz, each stamp once.
+    # The recorder kept every sample the plant published: 0 .. 10 s at 100 Hz, each stamp once, but
+    # for sample 0, which the plant offers again each time-out until the controller has answered it.
     state_stamps = [s for s, _ in topics["/driveline/joint_states"]]
-    assert state_stamps == list(range(0, 10_000_000_001, SAMPLE_NS))
+    first = state_stamps.count(0)
+    assert state_stamps == [0] * first + list(range(SAMPLE_NS, 10_000_000_001, SAMPLE_NS)), state_stamps[:first + 3]
     assert [s for s, _ in topics["/clock"]] == state_stamps
 
 
