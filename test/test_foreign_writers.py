@@ -61,6 +61,18 @@ def _plant_running(ros_peer) -> bool:  # type: ignore[no-untyped-def]
     return bool(ros_peer.node.get_publishers_info_by_topic("/driveline/joint_states"))
 
 
+def _wait_until_the_launch_runs(ros_peer, proc, at_least_s: float = 0.3) -> None:  # type: ignore[no-untyped-def]
+    """Wait for a /clock of at least ``at_least_s``: the plant is past its first samples, under its controller."""
+    seen: list[int] = []
+    clock = ros_peer.node.create_subscription(Clock, "/clock", lambda msg: seen.append(messages.stamp_ns(msg.clock)),
+                                              messages.DATA_QOS)
+    try:
+        running = ros_peer.spin_until(lambda: (bool(seen) and seen[-1] >= at_least_s * 1e9) or not proc.alive(), 120.0)
+    finally:
+        ros_peer.node.destroy_subscription(clock)
+    assert running and proc.alive(), proc.output()
+
+
 def _wait_for_probe_to_see_an_occupant() -> None:
     """Wait until a probe process sees something on the domain: the node under test is on it, for others too."""
     probe = [sys.executable, "-m", "clutch_ros.ros.domain_check", "--settle", "0.5"]
@@ -126,7 +138,7 @@ def test_a_controller_started_during_a_lockstep_launch_is_refused_and_the_trace_
     clean_metrics, clean = clean_lockstep
     bag = tmp_path / "rogue"
     proc = _launch(nodes, bag, *_paced(tmp_path))
-    assert ros_peer.spin_until(lambda: _plant_running(ros_peer), 120.0), proc.output()
+    _wait_until_the_launch_runs(ros_peer, proc)
     rogue = nodes.start("controller", "--ros-args", "-p", "strategy:=pi", "-r", "__node:=rogue", name="rogue")
     metrics, out = _finished(proc)
     assert rogue.alive(), rogue.output()
@@ -180,7 +192,7 @@ def test_a_controller_started_during_a_realtime_launch_is_refused(nodes, ros_pee
     clean_metrics, clean = clean_lockstep
     bag = tmp_path / "realtime"
     proc = _launch(nodes, bag, "--duration", "10.0", "--mode", "realtime")
-    assert ros_peer.spin_until(lambda: _plant_running(ros_peer), 120.0), proc.output()
+    _wait_until_the_launch_runs(ros_peer, proc)
     # Under the normal scheduler: a second SCHED_FIFO process starting up on two cores can stall
     # the launch's own controller past the 50 ms time-out, which is not what this test is about.
     rogue = nodes.start("controller", "--ros-args", "-p", "strategy:=pi", "-p", "thread_priority:=0",

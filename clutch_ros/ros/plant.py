@@ -259,6 +259,9 @@ MATCH_GRACE = 2.0
 def wait_for_peers(node: PlantNode, executor: Waiter) -> bool:
     """Spin until the subscribers and (unless open loop) a command publisher are there.
 
+    The command publisher looked for is the node named by ``command_writer_node``;
+    another writer of the topic will do once it has been alone for :data:`MATCH_GRACE`.
+
     Being in the graph is not yet being matched: a sample published before a
     reader has matched the writer is lost to it (volatile durability). So the
     plant then waits, up to :data:`MATCH_GRACE`, until each of its publishers
@@ -268,11 +271,19 @@ def wait_for_peers(node: PlantNode, executor: Waiter) -> bool:
     settings = node.settings.values
     deadline = time.monotonic() + settings.start_timeout
     present_at = None
+    writer_at = None
     publishers = node.sample_publishers
+    expected = node.command_writer.expected
     while time.monotonic() < deadline:
         ready = node.count_subscribers("/driveline/joint_states") >= settings.wait_for_subscribers
         if not settings.open_loop:
-            ready = ready and node.count_publishers("/clutch/command") >= 1
+            writers = {name for name, _ in node.command_writer.endpoints()}
+            ready = ready and bool(writers)
+            if ready and expected and expected not in writers:
+                # Another writer is there first: give the expected controller MATCH_GRACE to appear,
+                # so that the first sample is not answered, and the plant bound, by whoever came first.
+                writer_at = time.monotonic() if writer_at is None else writer_at
+                ready = time.monotonic() - writer_at > MATCH_GRACE
         if ready:
             present_at = time.monotonic() if present_at is None else present_at
             matched = all(pub.get_subscription_count() >= node.count_subscribers(pub.topic_name) for pub in publishers)
