@@ -163,7 +163,9 @@ def test_topics_parameter_removes_and_adds_topics(tmp_path: Path) -> None:
     recorder = start_recorder(tmp_path, bag, "-p", 'topics:=["-/driver/pedal", "-/clock", "/extra/pedal"]')
     pub_log = tmp_path / "published.txt"
     kept = [name for name in TOPIC_NAMES if name not in ("/driver/pedal", "/clock")]
-    publisher = start([str(PUBLISHER), str(pub_log), "--count", "30", "--switch-at", "10", "--only", *kept],
+    # The switch comes 0.6 s into the publishing: after the recorder's parameter watcher (which looks
+    # for new nodes every 0.5 s) has read the value it had before, so the change has its previous value.
+    publisher = start([str(PUBLISHER), str(pub_log), "--count", "90", "--switch-at", "60", "--only", *kept],
                       tmp_path / "publisher.log")
     extra = start([str(PUBLISHER), str(tmp_path / "extra.txt"), "--count", "30", "--only", "/driver/pedal",
                    "--rename", "/extra/pedal"], tmp_path / "extra.log")
@@ -179,7 +181,7 @@ def test_topics_parameter_removes_and_adds_topics(tmp_path: Path) -> None:
     assert "/driver/pedal" not in topics and "/clock" not in topics
     assert topics["/extra/pedal"].type == "std_msgs/msg/Float64"
     assert topics["/extra/pedal"].message_count == 30
-    assert topics["/driveline/joint_states"].message_count == 30
+    assert topics["/driveline/joint_states"].message_count == 90
     run = parse_record(BagReader(bag).metadata[RUN_RECORD])
     (change,) = run["strategy_changes"]
     assert change["node"] == "/bag_test_publisher" and (change["previous"], change["value"]) == ("first", "second")
