@@ -80,15 +80,23 @@ def values_msg(y: Measurement, stamp: int, writer: str = "") -> JointState:
     return msg
 
 
+def _joint_values(msg: JointState) -> Measurement:
+    """The speeds and torques of a JointState in the joint-state layout, joints looked up by name.
+
+    Raises KeyError or IndexError for a missing joint or a short array.
+    """
+    index = {name: k for k, name in enumerate(msg.name)}
+    e, c, w = (index[j] for j in JOINTS)
+    return Measurement(stamp_ns=stamp_ns(msg.header.stamp),
+                       engine_speed=float(msg.velocity[e]), clutch_speed=float(msg.velocity[c]),
+                       wheel_speed=float(msg.velocity[w]), engine_torque=float(msg.effort[e]),
+                       clutch_torque=float(msg.effort[c]), shaft_torque=float(msg.effort[w]))
+
+
 def sensor_measurement(msg: JointState) -> tuple[Measurement | None, str]:
     """Measurement from ``/driveline/sensors``: NaN is a value the TCU does not have this sample."""
     try:
-        index = {name: k for k, name in enumerate(msg.name)}
-        e, c, w = (index[j] for j in JOINTS)
-        y = Measurement(stamp_ns=stamp_ns(msg.header.stamp),
-                        engine_speed=float(msg.velocity[e]), clutch_speed=float(msg.velocity[c]),
-                        wheel_speed=float(msg.velocity[w]), engine_torque=float(msg.effort[e]),
-                        clutch_torque=float(msg.effort[c]), shaft_torque=float(msg.effort[w]))
+        y = _joint_values(msg)
     except (KeyError, IndexError) as exc:
         return None, f"malformed sensor values ({exc!r})"
     speeds = (y.engine_speed, y.clutch_speed, y.wheel_speed)
@@ -104,12 +112,7 @@ def sensor_measurement(msg: JointState) -> tuple[Measurement | None, str]:
 def measurement(msg: JointState) -> tuple[Measurement | None, str]:
     """Measurement from ``/driveline/joint_states``, joints looked up by name."""
     try:
-        index = {name: k for k, name in enumerate(msg.name)}
-        e, c, w = (index[j] for j in JOINTS)
-        y = Measurement(stamp_ns=stamp_ns(msg.header.stamp),
-                        engine_speed=float(msg.velocity[e]), clutch_speed=float(msg.velocity[c]),
-                        wheel_speed=float(msg.velocity[w]), engine_torque=float(msg.effort[e]),
-                        clutch_torque=float(msg.effort[c]), shaft_torque=float(msg.effort[w]))
+        y = _joint_values(msg)
     except (KeyError, IndexError) as exc:
         return None, f"malformed joint state ({exc!r})"
     if not y.is_finite():
