@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import signal
@@ -138,6 +139,19 @@ class NodeProcesses:
     def stop_all(self) -> None:
         for proc in reversed(self.started):
             proc.stop()
+
+    def launch(self, bag: Path, *args: str, timeout: float = 240.0) -> dict:  # type: ignore[type-arg]
+        """Run ``clutch_ros launch`` writing ``bag`` on the session's own domain; the metrics it prints (JSON).
+
+        The launcher's check for other nodes on the domain is skipped (``--no-domain-check``): the
+        domain is the session's, and the check itself is tested in test_foreign_writers.
+        """
+        proc = self.start("launch", "--bag", str(bag), "--json", "--no-plot", "--no-domain-check", *args,
+                          name=f"launch-{bag.name}")
+        code = proc.wait(timeout)
+        out = proc.output()
+        assert code == 0, out
+        return json.loads(out.strip().splitlines()[-1])
 
 
 @pytest.fixture

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -19,14 +18,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 def launch(nodes, tmp_path: Path, name: str, *args: str, timeout: float = 240.0):  # type: ignore[no-untyped-def]
     """Run ``clutch_ros launch`` and return its metrics and the trace read back from its bag."""
     bag = tmp_path / name
-    # The session's own domain: the launcher's check for other nodes is tested in test_foreign_writers.
-    proc = nodes.start("launch", "--bag", str(bag), "--json", "--no-plot", "--no-domain-check", *args,
-                       name=f"launch-{name}")
-    code = proc.wait(timeout)
-    out = proc.output()
-    assert code == 0, out
-    metrics = json.loads(out.strip().splitlines()[-1])
-    return metrics, read_trace(bag)
+    return nodes.launch(bag, *args, timeout=timeout), read_trace(bag)
 
 
 @pytest.fixture(scope="module")

@@ -82,13 +82,7 @@ def test_the_plant_publishes_what_a_tcu_reads(nodes, ros_peer) -> None:
 def launch(nodes, tmp_path: Path, name: str, *args: str, timeout: float = 240.0):  # type: ignore[no-untyped-def]
     """Run ``clutch_ros launch`` in lock-step and return its metrics, the trace of its bag and the bag's topics."""
     bag = tmp_path / name
-    # The session's own domain: the launcher's check for other nodes is tested in test_foreign_writers.
-    proc = nodes.start("launch", "--bag", str(bag), "--json", "--no-plot", "--no-domain-check", *args,
-                       name=f"launch-{name}")
-    code = proc.wait(timeout)
-    out = proc.output()
-    assert code == 0, out
-    metrics = json.loads(out.strip().splitlines()[-1])
+    metrics = nodes.launch(bag, *args, timeout=timeout)
     return metrics, read_trace(bag), BagReader(bag).topics()
 
 

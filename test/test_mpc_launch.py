@@ -101,14 +101,7 @@ def test_sim_json_at_the_paper_horizon_of_50_fits_the_100_hz_loop(horizon_50) ->
 
 def ros_launch(nodes, tmp_path: Path, name: str, *args: str):  # type: ignore[no-untyped-def]
     """Run ``clutch_ros launch`` and return the metrics it prints."""
-    bag = tmp_path / name
-    # The session's own domain: the launcher's check for other nodes is tested in test_foreign_writers.
-    proc = nodes.start("launch", "--bag", str(bag), "--json", "--no-plot", "--no-domain-check", *args,
-                       name=f"launch-{name}")
-    code = proc.wait(240.0)
-    out = proc.output()
-    assert code == 0, out
-    return json.loads(out.strip().splitlines()[-1])
+    return nodes.launch(tmp_path / name, *args)
 
 
 @pytest.mark.ros
